@@ -1,0 +1,1 @@
+"""Datasets: synthetic humans, FAUST, FAUST_r, DFAUST, CoMA, folders of meshes; pair sampling."""

@@ -1,0 +1,1 @@
+"""Loss terms, one per module, each tested on its own."""

@@ -1,0 +1,1 @@
+"""UD2E-Net layers and model. Never reads files."""

@@ -1,0 +1,1 @@
+"""Pictures: match renderings, contact sheets, curves."""
