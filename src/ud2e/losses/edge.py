@@ -1,0 +1,52 @@
+"""Edge-length loss L_Edge (section 3.5): penalizes changes of mesh edge lengths.
+
+Shapes: deformed (V, 3), rest (V, 3), edge_index (2, E), batch (V,) -> scalar.
+"""
+
+from __future__ import annotations
+
+import torch
+from jaxtyping import Float, Int
+from torch import Tensor
+
+from ud2e.losses._batch import (
+    check_edge_index,
+    check_points,
+    check_same_dtype,
+    mean_per_mesh,
+    resolve_batch,
+)
+
+
+def edge_length_loss(
+    deformed: Float[Tensor, "V 3"],
+    rest: Float[Tensor, "V 3"],
+    edge_index: Int[Tensor, "2 E"],
+    batch: Int[Tensor, " V"] | None = None,
+) -> Float[Tensor, ""]:
+    """Mean over edges of (|e'| - |e|)^2, per mesh, then the mean over meshes.
+
+    |e| is the length of edge (i, j) on the rest mesh and |e'| its length after deformation. Each undirected
+    edge appears twice in `edge_index` (both directions), which leaves the mean unchanged. Lengths are
+    Euclidean norms; an edge collapsed to zero length gets a zero (finite) gradient from torch's norm.
+
+    Args:
+        deformed: (V, 3) vertex positions after deformation (packed meshes).
+        rest: (V, 3) the same vertices before deformation.
+        edge_index: (2, E) mesh edges, offset into the packed vertices.
+        batch: (V,) sorted mesh id of every vertex; None for one mesh.
+
+    Returns:
+        Scalar tensor, differentiable in `deformed` (and `rest`).
+    """
+    check_points(deformed, "deformed", "V")
+    check_points(rest, "rest", "V")
+    if rest.shape != deformed.shape:
+        raise ValueError(f"rest must match deformed {tuple(deformed.shape)}, got {tuple(rest.shape)}")
+    check_same_dtype(deformed, rest, "deformed", "rest")
+    batch, num_meshes = resolve_batch(batch, deformed.shape[0], deformed.device, "batch")
+    check_edge_index(edge_index, deformed.shape[0], batch)
+    src, dst = edge_index[0].long(), edge_index[1].long()
+    length = torch.linalg.vector_norm(deformed[dst] - deformed[src], dim=1)
+    rest_length = torch.linalg.vector_norm(rest[dst] - rest[src], dim=1)
+    return mean_per_mesh((length - rest_length).square(), batch[src], num_meshes, "edges")

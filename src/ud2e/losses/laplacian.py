@@ -1,0 +1,83 @@
+"""Uniform-Laplacian loss L_Lap (section 3.5): preserves local surface detail under deformation.
+
+The uniform Laplacian coordinate of vertex i is delta_i = v_i - mean_{j in N(i)} v_j, with N(i) the vertices
+j of the edges (i, j) in `edge_index`. An isolated vertex (no edges) gets delta_i = 0. The operator is linear,
+so delta' - delta is the Laplacian of the displacement (deformed - rest), computed in one pass.
+
+Shapes: verts (V, 3), edge_index (2, E) -> (V, 3); laplacian_loss -> scalar.
+"""
+
+from __future__ import annotations
+
+import torch
+from jaxtyping import Float, Int
+from torch import Tensor
+
+from ud2e.losses._batch import (
+    check_edge_index,
+    check_points,
+    check_same_dtype,
+    mean_per_mesh,
+    resolve_batch,
+)
+
+
+def _laplacian(verts: Tensor, src: Tensor, dst: Tensor) -> Tensor:
+    """delta_i = v_i - mean of v_j over edges (i, j); isolated vertices give 0. Inputs already checked."""
+    degree = torch.bincount(src, minlength=verts.shape[0]).to(verts.dtype)
+    neighbour_sum = torch.zeros_like(verts).index_add(0, src, verts[dst])
+    has_neighbours = (degree > 0).unsqueeze(1)
+    neighbour_mean = neighbour_sum / degree.clamp(min=1).unsqueeze(1)
+    return torch.where(has_neighbours, verts - neighbour_mean, torch.zeros_like(verts))
+
+
+def uniform_laplacian(
+    verts: Float[Tensor, "V 3"],
+    edge_index: Int[Tensor, "2 E"],
+) -> Float[Tensor, "V 3"]:
+    """Uniform Laplacian coordinates delta_i = v_i - mean_{j in N(i)} v_j of every vertex.
+
+    Args:
+        verts: (V, 3) vertex positions (packed meshes are fine: edges never cross meshes).
+        edge_index: (2, E) edges (i, j), both directions present for a mesh, no duplicates (a duplicate would
+            count its neighbour twice).
+
+    Returns:
+        (V, 3) Laplacian coordinates; 0 for vertices without edges. Differentiable in `verts`.
+    """
+    check_points(verts, "verts", "V")
+    batch, _ = resolve_batch(None, verts.shape[0], verts.device, "batch")
+    check_edge_index(edge_index, verts.shape[0], batch)
+    return _laplacian(verts, edge_index[0].long(), edge_index[1].long())
+
+
+def laplacian_loss(
+    deformed: Float[Tensor, "V 3"],
+    rest: Float[Tensor, "V 3"],
+    edge_index: Int[Tensor, "2 E"],
+    batch: Int[Tensor, " V"] | None = None,
+) -> Float[Tensor, ""]:
+    """Mean over vertices of |delta'_i - delta_i|^2, per mesh, then the mean over meshes.
+
+    delta and delta' are the uniform Laplacian coordinates (see `uniform_laplacian`) of the rest and the
+    deformed mesh; a translation (indeed any uniform displacement) gives 0.
+
+    Args:
+        deformed: (V, 3) vertex positions after deformation (packed meshes).
+        rest: (V, 3) the same vertices before deformation.
+        edge_index: (2, E) mesh edges, offset into the packed vertices.
+        batch: (V,) sorted mesh id of every vertex; None for one mesh.
+
+    Returns:
+        Scalar tensor, differentiable in `deformed` (and `rest`).
+    """
+    check_points(deformed, "deformed", "V")
+    check_points(rest, "rest", "V")
+    if rest.shape != deformed.shape:
+        raise ValueError(f"rest must match deformed {tuple(deformed.shape)}, got {tuple(rest.shape)}")
+    check_same_dtype(deformed, rest, "deformed", "rest")
+    batch, num_meshes = resolve_batch(batch, deformed.shape[0], deformed.device, "batch")
+    check_edge_index(edge_index, deformed.shape[0], batch)
+    # delta' - delta = L(deformed) - L(rest) = L(deformed - rest): the operator is linear.
+    change = _laplacian(deformed - rest, edge_index[0].long(), edge_index[1].long())
+    return mean_per_mesh(change.square().sum(dim=1), batch, num_meshes, "vertices")
