@@ -1,0 +1,95 @@
+"""Random source/target pairs for template-free training, prepared inside data-loader workers.
+
+Item `i` of the stream is a pure function of (seed, rank, i): which two shapes, and the randomized
+hierarchy of each. So a run killed at any moment and resumed from a checkpoint at step s sees exactly the
+pairs and hierarchies it would have seen, whatever the number of workers.
+
+Shapes: each item is (source, target) `PreparedBatch` of one mesh each.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ud2e.config import GeometryConfig
+from ud2e.mesh.decimate import decimate_mesh
+from ud2e.prepare import PreparedBatch, prepare_batch
+
+
+def training_mesh(shape, geometry: GeometryConfig, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The decimated, centred mesh the network trains on (metres)."""
+    if shape.decimated is not None:
+        verts, faces = shape.decimated.verts, shape.decimated.faces
+    else:
+        dec = decimate_mesh(shape.verts, shape.faces, target_verts=geometry.decimate_to)
+        verts, faces = dec.verts, dec.faces
+    verts = np.asarray(verts, dtype=np.float64) * scale
+    return (verts - verts.mean(axis=0)).astype(np.float32), np.asarray(faces, dtype=np.int64)
+
+
+class PairStream(Dataset):
+    """Map-style dataset over pair numbers; index `i` is the i-th pair this rank trains on.
+
+    Args:
+        dataset: a shape dataset (see ud2e.data): `len()` and `[i] -> Shape`.
+        geometry: decimation, levels and control-node assignment.
+        seed: the run's seed.
+        rank, world_size: distributed training takes one shard of the shapes per rank.
+        indices: the shape indices to train on (the validation split left out), default all.
+        network_prepare: `UD2ENet.prepare`, run here so workers build the network's tables.
+    """
+
+    def __init__(
+        self,
+        dataset,
+        geometry: GeometryConfig,
+        *,
+        seed: int = 0,
+        rank: int = 0,
+        world_size: int = 1,
+        indices: np.ndarray | None = None,
+        network_prepare=None,
+        length: int = 1 << 40,
+    ) -> None:
+        all_indices = np.arange(len(dataset)) if indices is None else np.asarray(indices)
+        shard = all_indices[rank::world_size] if len(all_indices) >= 2 * world_size else all_indices
+        if len(shard) < 2:
+            raise ValueError(f"training needs at least 2 shapes per rank, got {len(shard)}")
+        self.dataset = dataset
+        self.geometry = geometry
+        self.seed = seed
+        self.rank = rank
+        self.shard = shard
+        self.network_prepare = network_prepare
+        self.length = length
+        self.scale = float(getattr(dataset, "scale_to_metres", 1.0))
+
+    def __len__(self) -> int:
+        return self.length
+
+    def pair(self, i: int) -> tuple[int, int]:
+        """The shape indices of pair i (source != target)."""
+        rng = np.random.default_rng([self.seed, self.rank, i])
+        a, b = rng.choice(len(self.shard), size=2, replace=False)
+        return int(self.shard[a]), int(self.shard[b])
+
+    def __getitem__(self, i: int) -> tuple[PreparedBatch, PreparedBatch]:
+        s, t = self.pair(i)
+        gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, self.rank, i, 1]).integers(2**62)))
+        out = []
+        for index in (s, t):
+            verts, faces = training_mesh(self.dataset[index], self.geometry, self.scale)
+            out.append(prepare_batch([(verts, faces)], self.geometry, generator=gen, network_prepare=self.network_prepare))
+        return out[0], out[1]
+
+
+def identity_collate(item):
+    """With `batch_size=None` the loader hands over items as they are."""
+    return item
+
+
+def worker_init(_worker_id: int) -> None:
+    # Workers share two cores with the trainer: more than one thread each makes everything slower.
+    torch.set_num_threads(1)
