@@ -37,8 +37,8 @@ class ModelConfig:
     canonical_dim: int = 10
     intrinsic_hidden: int = 256
     extrinsic_hidden: tuple[int, int] = (256, 512)
-    decoder_channels: int = 512
-    head_hidden: int = 256
+    decoder_channels: int = 128
+    head_hidden: int = 128
     in_channels: int = 3
     variant: Variant = "full"
 
@@ -116,7 +116,7 @@ PRESETS: dict[str, RunConfig] = {
             global_dim=256,
             intrinsic_hidden=128,
             extrinsic_hidden=(128, 128),
-            decoder_channels=128,
+            decoder_channels=64,
             head_hidden=64,
         ),
         train=TrainConfig(steps=6000, cycle_min_steps=300, val_every=250, checkpoint_every=100),
@@ -134,7 +134,7 @@ def _from_dict(cls: type, data: dict[str, Any]) -> Any:
         if cls is RunConfig and key in sub:
             value = _from_dict(sub[key], value)
         elif isinstance(value, list):
-            value = tuple(value)
+            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         kwargs[key] = value
     return cls(**kwargs)
 

@@ -1,0 +1,110 @@
+"""Mesh encoder E_g, global encoder E_p and the EI-AE on small real hierarchies."""
+
+import pytest
+import torch
+import trimesh
+from torch import nn
+
+from ud2e.mesh.graph import batch_graphs, mesh_edge_index
+from ud2e.mesh.hierarchy import build_hierarchy
+from ud2e.nn.edge_conv import neighbor_table
+from ud2e.nn.ei_autoencoder import ExtrinsicIntrinsicAutoencoder
+from ud2e.nn.encoders import GlobalEncoder, MeshEncoder, ResidualEdgeBlock, mlp
+from ud2e.nn.pooling import member_table
+
+
+def sphere(subdivisions: int) -> tuple[torch.Tensor, torch.Tensor]:
+    mesh = trimesh.creation.icosphere(subdivisions=subdivisions)
+    verts = torch.as_tensor(mesh.vertices, dtype=torch.float32)
+    return verts, mesh_edge_index(torch.as_tensor(mesh.faces, dtype=torch.long), len(verts))
+
+
+def tables(subdivisions=(2, 1), levels=4):
+    verts, edge_index, batch = batch_graphs(*zip(*(sphere(s) for s in subdivisions)))
+    hier = build_hierarchy(verts, edge_index, levels=levels, batch=batch, generator=torch.Generator().manual_seed(0))
+    neighbors = [neighbor_table(lv.edge_index, lv.verts.shape[0]) for lv in hier.levels]
+    members = [member_table(c, hier.levels[i + 1].verts.shape[0]) for i, c in enumerate(hier.clusters)]
+    return hier, neighbors, members
+
+
+def test_mlp_layers():
+    plain = mlp([4, 8, 2], last_plain=True)
+    assert [type(m) for m in plain] == [nn.Linear, nn.BatchNorm1d, nn.ReLU, nn.Linear]
+    assert [type(m) for m in mlp([4, 2], last_plain=False)] == [nn.Linear, nn.BatchNorm1d, nn.ReLU]
+    with pytest.raises(ValueError, match=r"got \(4,\)"):
+        mlp([4], last_plain=True)
+
+
+def test_residual_block_is_two_convs_plus_projection():
+    torch.manual_seed(0)
+    _, neighbors, _ = tables()
+    block = ResidualEdgeBlock(3, 8).eval()
+    x = torch.randn(neighbors[0].shape[0], 3)
+    expected = block.conv2(block.conv1(x, neighbors[0]), neighbors[0]) + x @ block.proj.weight.T
+    torch.testing.assert_close(block(x, neighbors[0]), expected)
+    assert isinstance(ResidualEdgeBlock(8, 8).proj, nn.Identity)
+
+
+def test_mesh_encoder_outputs_coarsest_level():
+    hier, neighbors, members = tables()
+    encoder = MeshEncoder(3, (8, 16, 24, 32))
+    feats = encoder(hier.levels[0].verts, neighbors, members)
+    assert feats.shape == (hier.graph.verts.shape[0], 32)
+    assert torch.isfinite(feats).all()
+    with pytest.raises(ValueError, match="4 levels; got 3 neighbour tables and 3 member tables"):
+        encoder(hier.levels[0].verts, neighbors[:3], members)
+
+
+def test_mesh_encoder_keeps_meshes_apart():
+    """In eval mode (no batch statistics) the features of mesh 0 do not depend on mesh 1."""
+    torch.manual_seed(1)
+    hier, neighbors, members = tables()
+    encoder = MeshEncoder(3, (8, 8, 8, 8)).eval()
+    verts = hier.levels[0].verts
+    moved = verts.clone()
+    moved[hier.levels[0].batch == 1] += torch.randn(int((hier.levels[0].batch == 1).sum()), 3)
+    before, after = encoder(verts, neighbors, members), encoder(moved, neighbors, members)
+    graph0 = hier.graph.batch == 0
+    torch.testing.assert_close(before[graph0], after[graph0])
+    assert not torch.allclose(before[~graph0], after[~graph0])
+
+
+def test_global_encoder_is_a_max_per_mesh():
+    torch.manual_seed(2)
+    batch = torch.tensor([0, 0, 0, 1, 1])
+    encoder = GlobalEncoder(4, (6,), 5).eval()
+    feats = torch.randn(5, 4)
+    h = encoder(feats, member_table(batch, 2))
+    per_node = encoder.mlp(feats)
+    torch.testing.assert_close(h, torch.stack([per_node[:3].amax(0), per_node[3:].amax(0)]))
+    assert (h >= 0).all()  # ends with ReLU, as in PointNet
+
+
+def test_ei_autoencoder_shapes_and_bottleneck():
+    torch.manual_seed(3)
+    ae = ExtrinsicIntrinsicAutoencoder(local_dim=8, global_dim=6, canonical_dim=3, intrinsic_hidden=16,
+                                       extrinsic_hidden=(12, 10))
+    feats, batch = torch.randn(7, 8), torch.tensor([0, 0, 0, 1, 1, 1, 1])
+    h_s, h_t = torch.randn(2, 6), torch.randn(2, 6)
+    canonical = ae.encode(feats, h_s, batch)
+    synth = ae.decode(canonical, h_t, batch)
+    assert canonical.shape == (7, 3) and synth.shape == (7, 8)
+    assert (canonical < 0).any()  # the bottleneck is a bare Linear (no ReLU)
+    assert isinstance(ae.intrinsic[-1], nn.Linear) and isinstance(ae.extrinsic[-1], nn.ReLU)
+    assert sum(isinstance(m, nn.Linear) for m in ae.intrinsic) == 2
+    assert sum(isinstance(m, nn.Linear) for m in ae.extrinsic) == 3
+    with pytest.raises(ValueError, match="two widths"):
+        ExtrinsicIntrinsicAutoencoder(8, 6, 3, 16, (12,))
+
+
+def test_ei_autoencoder_uses_the_global_feature_of_the_right_mesh():
+    torch.manual_seed(4)
+    ae = ExtrinsicIntrinsicAutoencoder(4, 3, 2, 8, (8, 8)).eval()
+    canonical, batch = torch.randn(5, 2), torch.tensor([0, 0, 1, 1, 1])
+    h_t = torch.randn(2, 3)
+    other = h_t.clone()
+    other[1] += 1.0
+    a, b = ae.decode(canonical, h_t, batch), ae.decode(canonical, other, batch)
+    torch.testing.assert_close(a[:2], b[:2])
+    assert not torch.allclose(a[2:], b[2:])
+
