@@ -1,0 +1,24 @@
+"""`ud2e demo`: the main job on bundled inputs, writing its outputs and a picture."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ud2e.cli.common import set_threads
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("demo", help="run the main job on bundled inputs and write a picture")
+    p.add_argument("--out", default="demo_out", help="output folder")
+    p.add_argument("--threads", type=int, default=None)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from ud2e.demo import run_demo
+
+    set_threads(args.threads)
+    for line in run_demo(Path(args.out)):
+        print(line)
+    return 0

@@ -1,0 +1,62 @@
+"""`ud2e train`: unsupervised training (also under `torchrun` for DistributedDataParallel)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ud2e.cli.common import UsageError, pick_device, set_threads, summary_line
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("train", help="train UD2E-Net without correspondence supervision")
+    p.add_argument("--config", default="cpu", help="preset (paper, cpu) or a JSON config file")
+    p.add_argument("--data", required=True, help="dataset spec: a synth dir, faust:ROOT, faust_r:ROOT, ...")
+    p.add_argument("--val-data", default=None, help="validation dataset spec (default: hold out the last tenth)")
+    p.add_argument("--out", required=True, help="run directory")
+    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
+    p.add_argument("--workers", type=int, default=None, help="data-loader workers")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--threads", type=int, default=None, help="torch threads of the trainer")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--quiet", action="store_true")
+    return p
+
+
+def _holdout(dataset):
+    """Keep the last tenth (at least 2 shapes) for validation when the shapes have ground truth."""
+    from ud2e.data.spec import subset
+
+    n = len(dataset)
+    n_val = max(2, n // 10)
+    if dataset[n - 1].gt_index is None:
+        return dataset, None
+    return subset(dataset, range(0, n - n_val)), subset(dataset, range(n - n_val, n))
+
+
+def run(args: argparse.Namespace) -> int:
+    from ud2e.config import load_config
+    from ud2e.data.spec import open_dataset
+    from ud2e.train import train
+
+    set_threads(args.threads)
+    if args.steps is not None and args.steps < 1:
+        raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    config = load_config(args.config)
+    overrides = {}
+    if args.workers is not None:
+        overrides["workers"] = args.workers
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    if overrides:
+        config = config.replace(train=type(config.train)(**{**config.train.__dict__, **overrides}))
+    dataset = open_dataset(args.data)
+    val_dataset = open_dataset(args.val_data) if args.val_data else None
+    if val_dataset is None and len(dataset) >= 8:
+        dataset, val_dataset = _holdout(dataset)
+    result = train(
+        config, dataset, args.out, val_dataset=val_dataset, steps=args.steps, resume=args.resume,
+        device=pick_device(args.device), progress=not args.quiet,
+    )
+    print(summary_line(result))
+    return 0

@@ -1,0 +1,127 @@
+"""The training objective: L = L_align + L_smooth + lambda_f L_feat (section 3.5), both directions.
+
+The Siamese network predicts source->target and target->source node transforms in one forward, so every
+term is computed for both directions and averaged. L_align is Chamfer + cycle consistency in the first
+phase and Chamfer alone afterwards; L_smooth is edge + Laplacian + ARAP; L_feat is the bounded MMD between
+the real and the synthesized node features. Every term is returned by name, weighted total in "total".
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+from ud2e.config import LossWeights
+from ud2e.deform.assignment import anchors_from_nearest
+from ud2e.deform.embedded import apply_embedded_deformation
+from ud2e.losses.arap import arap_loss
+from ud2e.losses.chamfer import chamfer_distance
+from ud2e.losses.cycle import cycle_consistency_loss
+from ud2e.losses.edge import edge_length_loss
+from ud2e.losses.laplacian import laplacian_loss
+from ud2e.losses.mmd import bounded_mmd_loss
+from ud2e.prepare import PreparedBatch
+
+Phase = Literal["cycle", "chamfer"]
+TERMS = ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd")
+
+
+def deform(mesh: PreparedBatch, transforms) -> Tensor:
+    """Embedded deformation (eq. 1) of a prepared batch's vertices by its graph's node transforms."""
+    return apply_embedded_deformation(mesh.verts, mesh.nodes, transforms.rot, transforms.trans, mesh.anchors)
+
+
+def carry_back(points: Tensor, points_batch: Tensor, onto: PreparedBatch, transforms) -> Tensor:
+    """Apply `onto`'s predicted deformation at arbitrary points lying near `onto`'s surface.
+
+    Each point takes the control nodes of its nearest `onto` vertex (found without gradient); the
+    deformation itself stays differentiable in the points and the transforms.
+    """
+    with torch.no_grad():
+        anchors = anchors_from_nearest(
+            points.detach(),
+            onto.verts,
+            onto.home,
+            onto.nodes,
+            onto.graph_edge_index,
+            point_batch=points_batch,
+            ref_batch=onto.batch,
+            node_batch=onto.node_batch,
+        )
+    return apply_embedded_deformation(points, onto.nodes, transforms.rot, transforms.trans, anchors)
+
+
+def _direction_terms(
+    src: PreparedBatch,
+    tgt: PreparedBatch,
+    forward_tf,
+    backward_tf,
+    feats_tgt: Tensor,
+    synth_tgt: Tensor | None,
+    weights: LossWeights,
+    phase: Phase,
+) -> dict[str, Tensor]:
+    deformed = deform(src, forward_tf)
+    terms = {
+        "chamfer": chamfer_distance(deformed, tgt.verts, src.batch, tgt.batch),
+        "edge": edge_length_loss(deformed, src.verts, src.edge_index, src.batch),
+        "laplacian": laplacian_loss(deformed, src.verts, src.edge_index, src.batch),
+        "arap": arap_loss(src.nodes, forward_tf.rot, forward_tf.trans, src.graph_edge_index, src.node_batch),
+    }
+    zero = deformed.new_zeros(())
+    if phase == "cycle" and weights.cycle > 0:
+        cycled = carry_back(deformed, src.batch, tgt, backward_tf)
+        terms["cycle"] = cycle_consistency_loss(src.verts, cycled, src.batch)
+    else:
+        terms["cycle"] = zero
+    if synth_tgt is not None and weights.mmd > 0:
+        terms["mmd"] = bounded_mmd_loss(
+            feats_tgt, synth_tgt, tgt.node_batch, src.node_batch, beta=weights.mmd_beta
+        )
+    else:
+        terms["mmd"] = zero
+    return terms
+
+
+def compute_objective(
+    output,
+    src: PreparedBatch,
+    tgt: PreparedBatch,
+    weights: LossWeights,
+    *,
+    phase: Phase = "cycle",
+) -> dict[str, Tensor]:
+    """All loss terms of one batch of pairs, averaged over both directions, and their weighted total.
+
+    Args:
+        output: `ModelOutput` of `UD2ENet.forward(src.inputs, tgt.inputs)`.
+        src, tgt: the prepared source and target batches (pair i is src mesh i with tgt mesh i).
+        weights: loss weights (the paper's 1, 1, 0.005, 0.005, 0.005, 0.008 and beta 0.01 by default);
+            `mmd=0` is the "without MMD" ablation.
+        phase: "cycle" (Chamfer + cycle consistency) or "chamfer" (Chamfer alone).
+
+    Returns:
+        {"chamfer", "cycle", "edge", "laplacian", "arap", "mmd", "total"}: scalar tensors.
+    """
+    if phase not in ("cycle", "chamfer"):
+        raise ValueError(f"phase must be 'cycle' or 'chamfer', got {phase!r}")
+    st = _direction_terms(
+        src, tgt, output.transforms_st, output.transforms_ts, output.feats_t, output.synth_t,
+        weights, phase,
+    )
+    ts = _direction_terms(
+        tgt, src, output.transforms_ts, output.transforms_st, output.feats_s, output.synth_s,
+        weights, phase,
+    )
+    terms = {name: 0.5 * (st[name] + ts[name]) for name in TERMS}
+    terms["total"] = (
+        weights.chamfer * terms["chamfer"]
+        + weights.cycle * terms["cycle"]
+        + weights.edge * terms["edge"]
+        + weights.laplacian * terms["laplacian"]
+        + weights.arap * terms["arap"]
+        + weights.mmd * terms["mmd"]
+    )
+    return terms
