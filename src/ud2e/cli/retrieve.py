@@ -1,0 +1,190 @@
+"""`ud2e retrieve`: template retrieval, the candidates whose global features are nearest to a query's.
+
+Writes OUT/retrieval.json (ranked names and cosine similarities) and OUT/retrieval.png (the query, then the
+top k). With --cache the candidate features go to OUT/embeddings.npz and are reused by a later run with the
+same checkpoint, candidate spec, candidate count, geometry settings and seed (delete the file after editing
+candidate meshes in place).
+
+Also home of the helpers the three latent-space commands (retrieve, transfer, interpolate) share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+from pathlib import Path
+
+from ud2e.cli.common import UsageError, pick_device, set_threads
+
+CACHE_FORMAT = "ud2e-embeddings-v1"
+
+
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """Options every latent-space command takes: output folder, checkpoint, seed, device, threads."""
+    p.add_argument("-o", "--out", required=True, help="output folder (created)")
+    p.add_argument("--checkpoint", default=None, help="trained checkpoint (default: the package's default one)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchy of every shape")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+
+
+def resolve_checkpoint(value: str | None) -> Path:
+    """The checkpoint a command uses: --checkpoint, else the bundled default when it exists."""
+    if value is not None:
+        return Path(value)
+    from ud2e.match import default_checkpoint
+
+    path = Path(default_checkpoint())
+    if not path.is_file():
+        raise UsageError(f"no default checkpoint at {path}; pass --checkpoint CKPT")
+    return path
+
+
+def open_model(args: argparse.Namespace):
+    """(model, config, checkpoint path) from the common arguments."""
+    from ud2e.apps import load_model
+
+    set_threads(args.threads)
+    path = resolve_checkpoint(args.checkpoint)
+    model, config = load_model(path, pick_device(args.device))
+    return model, config, path
+
+
+def read_mesh(path: str):
+    """(file mesh, mesh fixed for the network): the output keeps the file's faces and vertex order."""
+    from ud2e.mesh.io import load_mesh
+    from ud2e.mesh.validate import validate_mesh
+
+    mesh = load_mesh(path)
+    fixed, _ = validate_mesh(mesh.verts, mesh.faces, name=Path(path).name)
+    return mesh, fixed
+
+
+def network_scale(verts) -> float:
+    """Factor to the network's units (human size in metres), as `ud2e match` picks it; 1 for meshes in metres."""
+    from ud2e.match import human_scale
+
+    return human_scale(verts)
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Write JSON atomically (temporary file in the same folder, then rename)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser("retrieve", help="nearest shapes to a query by cosine similarity of global features")
+    p.add_argument("query", help="query mesh file")
+    p.add_argument("--candidates", required=True, help="a folder of meshes or a dataset spec (faust:ROOT, ...)")
+    p.add_argument("-k", type=int, default=5, help="how many shapes to return (default 5)")
+    p.add_argument("--cache", action="store_true", help="keep candidate features in OUT/embeddings.npz, reuse them")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_common_arguments(p)
+    return p
+
+
+def _fingerprint(checkpoint: Path, spec: str, count: int, config, seed: int) -> str:
+    digest = hashlib.sha256()
+    with open(checkpoint, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    settings = {"spec": spec, "count": count, "geometry": config.geometry.__dict__, "seed": seed, "scale": "human"}
+    digest.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    return digest.hexdigest()
+
+
+def _load_cache(path: Path, fingerprint: str):
+    import numpy as np
+
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["format"]) != CACHE_FORMAT or str(data["fingerprint"]) != fingerprint:
+                return None
+            return [str(n) for n in data["names"]], data["features"].astype(np.float32)
+    except (OSError, KeyError, ValueError):
+        return None  # a damaged or foreign cache is recomputed, never trusted
+
+
+def _save_cache(path: Path, fingerprint: str, names: list[str], features) -> None:
+    import numpy as np
+
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, format=CACHE_FORMAT, fingerprint=fingerprint, names=np.array(names), features=features)
+    os.replace(tmp, path)
+
+
+def _shape_mesh(shape, dataset):
+    """A dataset shape in metres (its own or the dataset's factor; FAUST_r shapes are about 1 tall)."""
+    import numpy as np
+
+    scale = getattr(shape, "scale_to_metres", None) or getattr(dataset, "scale_to_metres", None) or 1.0
+    return np.asarray(shape.verts, dtype=np.float64) * float(scale), shape.faces
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+    from tqdm import tqdm
+
+    from ud2e.apps import global_embedding, prepare_mesh, rank_by_similarity
+    from ud2e.data.spec import open_dataset
+    from ud2e.mesh.validate import validate_mesh
+    from ud2e.viz.render import Panel, position_colors, render_panels
+
+    if args.k < 1:
+        raise UsageError(f"-k must be >= 1, got {args.k}")
+    query_mesh, query_fixed = read_mesh(args.query)
+    query_verts = query_fixed.verts * network_scale(query_fixed.verts)
+    dataset = open_dataset(args.candidates)
+    if len(dataset) == 0:
+        raise UsageError(f"--candidates {args.candidates} holds no shapes")
+    model, config, ckpt = open_model(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    cache_path = out / "embeddings.npz"
+    fingerprint = _fingerprint(ckpt, str(args.candidates), len(dataset), config, args.seed) if args.cache else ""
+    cached = _load_cache(cache_path, fingerprint) if args.cache else None
+    if cached is not None:
+        names, features = cached
+    else:
+        names, rows = [], []
+        for i in tqdm(range(len(dataset)), desc="embedding candidates", disable=args.quiet, file=sys.stderr):
+            shape = dataset[i]
+            verts, faces = _shape_mesh(shape, dataset)
+            fixed, _ = validate_mesh(verts, faces, name=shape.name)
+            verts = fixed.verts * network_scale(fixed.verts)
+            prepared = prepare_mesh(verts, fixed.faces, config.geometry, seed=args.seed)
+            rows.append(global_embedding(model, prepared))
+            names.append(shape.name)
+        features = torch.stack(rows).numpy()
+        if args.cache:
+            _save_cache(cache_path, fingerprint, names, features)
+
+    query = prepare_mesh(query_verts, query_fixed.faces, config.geometry, seed=args.seed)
+    result = rank_by_similarity(global_embedding(model, query), torch.as_tensor(features), args.k)
+    ranked = [
+        {"rank": r + 1, "index": int(i), "name": names[i], "similarity": float(s)}
+        for r, (i, s) in enumerate(zip(result.index, result.similarity))
+    ]
+    write_json(out / "retrieval.json", {
+        "query": str(args.query), "candidates": str(args.candidates), "checkpoint": str(ckpt),
+        "num_candidates": len(names), "k": len(ranked), "results": ranked,
+    })
+
+    qv, qf = query_mesh.verts, query_mesh.faces
+    panels = [Panel(qv, qf, position_colors(qv), f"query {Path(args.query).stem}")]
+    for item in ranked:
+        verts, faces = _shape_mesh(dataset[item["index"]], dataset)
+        title = f"{item['rank']}. {item['name']}\ncos {item['similarity']:.4f}"
+        panels.append(Panel(verts, faces, position_colors(verts), title))
+    render_panels(panels, out / "retrieval.png", panel_size=2.5)
+    best = ranked[0]
+    print(f"best: {best['name']} (cos {best['similarity']:.4f}); wrote {out / 'retrieval.json'} and retrieval.png")
+    return 0

@@ -1,0 +1,213 @@
+"""`ud2e match` end to end on tiny meshes: outputs, batch form, known answers, and every bad input -> exit 2."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from ud2e.checkpoint import save_checkpoint
+from ud2e.cli import main
+from ud2e.config import GeometryConfig, ModelConfig, RunConfig
+from ud2e.mesh.decimate import decimate_mesh
+from ud2e.mesh.io import load_mesh, save_mesh
+from ud2e.nn.model import UD2ENet
+
+TINY = RunConfig(
+    name="tiny",
+    model=ModelConfig(
+        channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16, extrinsic_hidden=(16, 16),
+        decoder_channels=8, head_hidden=8,
+    ),
+    geometry=GeometryConfig(decimate_to=300),
+)
+REPORT_KEYS = {
+    "format", "source", "target", "checkpoint", "vertices", "target_is_point_cloud", "units", "chamfer", "stages",
+    "stage_chamfer", "options", "timings_s", "warnings",
+}
+STAGE_TIMINGS = {"load", "prepare", "network", "latent", "refine", "deformation", "write", "picture"}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    """A tiny untrained checkpoint and meshes: a sphere source, an ellipsoid target, a bent capsule pair."""
+    root = tmp_path_factory.mktemp("match")
+    torch.manual_seed(0)
+    save_checkpoint(root / "tiny.pt", UD2ENet(TINY.model), None, 0, {}, TINY)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    save_mesh(root / "sphere.ply", verts, faces)
+    save_mesh(root / "ellipsoid.off", verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2], faces)
+    capsule = trimesh.creation.capsule(height=1.2, radius=0.25, count=[12, 12])
+    c_verts = np.asarray(capsule.vertices)
+    a = np.radians(25.0)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    save_mesh(root / "capsule.ply", c_verts, capsule.faces)
+    save_mesh(root / "capsule_rotated.ply", c_verts @ rot.T, capsule.faces)
+    (root / "empty.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\n"
+        "element face 0\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    (root / "nan.obj").write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n")
+    (root / "garbage.ply").write_bytes(b"ply\nthis is not a mesh\x00\x01")
+    save_mesh(root / "points.ply", verts, np.zeros((0, 3), dtype=np.int64))
+    (root / "corrupt.pt").write_bytes(b"not a torch file at all")
+    return root, verts, faces
+
+
+def _run(capsys, *argv):
+    code = main(["match", *map(str, argv), "--threads", "1"])
+    captured = capsys.readouterr()
+    return code, captured.out, [line for line in captured.err.splitlines() if line.strip()]
+
+
+def _center(verts, faces, scale):
+    return decimate_mesh(verts * scale, faces, target_verts=300).verts.mean(axis=0) / scale
+
+
+def test_single_pair_writes_every_output(data, tmp_path, capsys):
+    root, verts, faces = data
+    out = tmp_path / "out"
+    code, stdout, err = _run(capsys, root / "sphere.ply", root / "ellipsoid.off", "-o", out,
+                             "--checkpoint", root / "tiny.pt")
+    assert (code, err) == (0, [])
+    assert "chamfer" in stdout
+    deformed = load_mesh(out / "deformed.ply")
+    assert deformed.verts.shape == verts.shape
+    np.testing.assert_array_equal(deformed.faces, faces)  # the source's own connectivity and vertex order
+    correspondence = np.loadtxt(out / "correspondence.txt", dtype=np.int64)
+    assert correspondence.shape == (len(verts),) and correspondence.min() >= 0 and correspondence.max() < len(verts)
+    report = json.loads((out / "report.json").read_text())
+    assert REPORT_KEYS <= set(report)
+    assert set(report["timings_s"]) == STAGE_TIMINGS
+    assert report["checkpoint"] == {"path": str(root / "tiny.pt"), "config_name": "tiny"}
+    assert report["vertices"]["source"] == 642 and report["vertices"]["source_decimated"] == 300
+    assert (out / "match.png").stat().st_size > 1000
+    # Known answer: an untrained model predicts identity transforms, so the deformed source is the centred
+    # source moved to the target's centre (centres of the decimated meshes, in the rescaled units).
+    target = verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2]
+    scale = report["units"]["unit_scale"]
+    expected = verts - _center(verts, faces, scale) + _center(target, faces, scale)
+    np.testing.assert_allclose(deformed.verts, expected, atol=1e-5)
+    nearest = np.argmin(((deformed.verts[:, None] - target[None]) ** 2).sum(-1), axis=1)
+    np.testing.assert_array_equal(correspondence, nearest)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporary folder left
+
+
+def test_refine_and_latent_stages_are_reported(data, tmp_path, capsys):
+    root, _, _ = data
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, root / "capsule.ply", root / "capsule_rotated.ply", "-o", out, "--checkpoint",
+                        root / "tiny.pt", "--refine", "60", "--refine-lr", "0.01", "--latent-steps", "2",
+                        "--no-picture")
+    assert (code, err) == (0, [])
+    report = json.loads((out / "report.json").read_text())
+    stages = report["stages"]["source->target"]
+    assert set(stages) == {"network", "latent", "refine"}
+    assert stages["latent"]["chamfer_after"] <= stages["latent"]["chamfer_before"]
+    assert stages["refine"]["chamfer_after"] < 0.5 * stages["refine"]["chamfer_before"]
+    assert report["chamfer"]["after"] < 0.5 * report["chamfer"]["before"]
+    assert report["options"]["refine_steps"] == 60 and not (out / "match.png").exists()
+
+
+def test_batch_with_relative_paths_keeps_line_order(data, tmp_path, capsys):
+    root, _, _ = data
+    (tmp_path / "meshes").mkdir()
+    for name in ("sphere.ply", "ellipsoid.off", "capsule.ply"):
+        (tmp_path / "meshes" / name).write_bytes((root / name).read_bytes())
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(
+        "# source target\n\nmeshes/sphere.ply meshes/ellipsoid.off\n"
+        f"  {root / 'capsule.ply'}   meshes/capsule.ply  # absolute and relative\n"
+        "meshes/ellipsoid.off meshes/sphere.ply\n"
+    )
+    out = tmp_path / "out"
+    code, stdout, err = _run(capsys, "--pairs", pairs, "-o", out, "--checkpoint", root / "tiny.pt", "--no-picture")
+    assert (code, err) == (0, [])
+    assert sorted(p.name for p in out.iterdir()) == ["0000", "0001", "0002"]
+    sources = [json.loads((out / f"{i:04d}" / "report.json").read_text())["source"] for i in range(3)]
+    assert [s.split("/")[-1] for s in sources] == ["sphere.ply", "capsule.ply", "ellipsoid.off"]
+    assert "3 of 3 pairs matched" in stdout
+
+
+def test_batch_continues_past_a_bad_pair(data, tmp_path, capsys):
+    root, _, _ = data
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text(f"{root}/sphere.ply {root}/ellipsoid.off\n{root}/nan.obj {root}/sphere.ply\n"
+                     f"{root}/sphere.ply {root}/sphere.ply\n")
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, "--pairs", pairs, "-o", out, "--checkpoint", root / "tiny.pt", "--no-picture")
+    assert code == 2
+    assert len(err) == 2
+    assert err[0].startswith("ud2e match: error: pair 0001 (line 2): ") and "non-finite" in err[0]
+    assert err[1] == "ud2e match: error: 2 of 3 pairs matched; failed: 0001 (line 2)"
+    assert sorted(p.name for p in out.iterdir()) == ["0000", "0002"]
+
+
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("unreadable", "cannot read mesh"),
+        ("missing", "no such file"),
+        ("empty", "cannot read mesh"),
+        ("nan", "non-finite"),
+        ("point_cloud_source", "is a point cloud"),
+        ("missing_checkpoint", "does not exist"),
+        ("corrupt_checkpoint", "corrupt or not a torch file"),
+        ("no_bundled_checkpoint", "no bundled checkpoint at"),
+        ("malformed_pairs", r"pairs\.txt:3: expected 'SOURCE TARGET', got 3 fields"),
+        ("unbalanced_quote", r"pairs\.txt:1: malformed pairs line"),
+        ("missing_template", "--template .*: no such file"),
+        ("bad_option", "--refine must be >= 0"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_and_keeps_earlier_results(data, tmp_path, capsys, monkeypatch, case, message):
+    root, _, _ = data
+    out = tmp_path / "out"
+    good = [root / "sphere.ply", root / "ellipsoid.off"]
+    assert _run(capsys, *good, "-o", out, "--checkpoint", root / "tiny.pt", "--no-picture")[0] == 0
+    batch_out = tmp_path / "batch"
+    (tmp_path / "good_pairs.txt").write_text(f"{good[0]} {good[1]}\n")
+    assert _run(capsys, "--pairs", tmp_path / "good_pairs.txt", "-o", batch_out, "--checkpoint", root / "tiny.pt",
+                "--no-picture")[0] == 0
+    before = {p: p.read_bytes() for p in [*out.iterdir(), *(batch_out / "0000").iterdir()]}
+
+    checkpoint = ["--checkpoint", root / "tiny.pt"]
+    pairs = tmp_path / "pairs.txt"
+    args = {
+        "unreadable": [root / "garbage.ply", good[1]],
+        "missing": [root / "nope.ply", good[1]],
+        "empty": [good[0], root / "empty.ply"],
+        "nan": [root / "nan.obj", good[1]],
+        "point_cloud_source": [root / "points.ply", good[1]],
+        "missing_checkpoint": [*good],
+        "corrupt_checkpoint": [*good],
+        "no_bundled_checkpoint": [*good],
+        "malformed_pairs": ["--pairs", pairs],
+        "unbalanced_quote": ["--pairs", pairs],
+        "missing_template": [*good, "--template", root / "nope.ply"],
+        "bad_option": [*good, "--refine", "-3"],
+    }[case]
+    if case == "missing_checkpoint":
+        checkpoint = ["--checkpoint", root / "nope.pt"]
+    elif case == "corrupt_checkpoint":
+        checkpoint = ["--checkpoint", root / "corrupt.pt"]
+    elif case == "no_bundled_checkpoint":
+        import ud2e.match
+
+        monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: tmp_path / "assets" / "ud2e_synth_cpu.pt")
+        checkpoint = []
+    elif case == "malformed_pairs":
+        pairs.write_text(f"# header\n{good[0]} {good[1]}\n{good[0]} {good[1]} extra\n")
+    elif case == "unbalanced_quote":
+        pairs.write_text(f"'{good[0]} {good[1]}\n")
+    target = batch_out if case in ("malformed_pairs", "unbalanced_quote") else out
+    code, _, err = _run(capsys, *args, "-o", target, *checkpoint, "--no-picture")
+    assert code == 2
+    assert len(err) == 1, err
+    assert err[0].startswith("ud2e match: error: ")
+    assert __import__("re").search(message, err[0]), err[0]
+    assert {p: p.read_bytes() for p in before} == before
+    assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in before if p.parent == out)
+    assert not [p for p in tmp_path.rglob(".tmp-*")]
