@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from ud2e.config import GeometryConfig
-from ud2e.deform.assignment import Anchors, full_resolution_anchors
+from ud2e.deform.assignment import Anchors, full_resolution_anchors, knn_anchors
 from ud2e.deform.embedded import apply_embedded_deformation
 from ud2e.mesh.decimate import Decimation, decimate_mesh
 from ud2e.prepare import PreparedBatch, prepare_batch
@@ -32,6 +32,7 @@ class PreparedShape:
         decimation: the decimated mesh and the map from every full-resolution vertex into it.
         center: (3,) subtracted before the network (the decimated mesh's centroid).
         prepared: the decimated, centred mesh with hierarchy, anchors and network tables.
+        geometry: the settings it was prepared with (its control-node assignment also serves the full mesh).
     """
 
     verts: np.ndarray
@@ -39,6 +40,7 @@ class PreparedShape:
     decimation: Decimation
     center: np.ndarray
     prepared: PreparedBatch
+    geometry: GeometryConfig = GeometryConfig()
 
 
 def prepare_shape(
@@ -65,14 +67,22 @@ def prepare_shape(
         generator=generator,
         network_prepare=network_prepare,
     )
-    return PreparedShape(verts=verts, faces=faces, decimation=decimation, center=center, prepared=prepared)
+    return PreparedShape(
+        verts=verts, faces=faces, decimation=decimation, center=center, prepared=prepared, geometry=geometry
+    )
 
 
 @torch.no_grad()
 def full_resolution_source_anchors(src: PreparedShape) -> Anchors:
-    """Control nodes and weights of every full-resolution source vertex (no kNN search: traced)."""
+    """Control nodes and weights of every full-resolution source vertex, by the shape's assignment.
+
+    Trace and propagation needs no search: a vertex takes the nodes of the decimated vertex it collapsed
+    into. The kNN ablation searches the k nearest nodes of every full-resolution vertex.
+    """
     p = src.prepared
     full = torch.as_tensor(src.verts - src.center, dtype=p.verts.dtype, device=p.verts.device)
+    if src.geometry.assignment == "knn":
+        return knn_anchors(full, p.nodes, k=src.geometry.knn_anchors, edge_index=p.graph_edge_index)
     vertex_map = torch.as_tensor(np.asarray(src.decimation.vertex_map), device=p.verts.device)
     return full_resolution_anchors(full, vertex_map, p.home, p.nodes, p.graph_edge_index)
 

@@ -12,7 +12,7 @@ import sys
 
 from ud2e.cli.common import UsageError
 
-COMMANDS = ("demo", "synth", "train")
+COMMANDS = ("demo", "match", "synth", "train", "retrieve", "transfer", "interpolate", "evaluate", "ablate")
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 

@@ -1,0 +1,423 @@
+"""Evaluate a trained model on a dataset with ground truth: the paper's four errors and the geodesic error.
+
+Correspondence (section 4.3): for each selected pair (source i, target j) the full-resolution source is
+deformed onto the target; C_De is the mean distance of the deformed ground-truth points to their targets,
+C_Pr the same after projecting each onto its nearest target vertex (the predicted map). Reconstruction (as in
+Table 1): a FIXED template, shape `template_index`, is deformed onto every other shape; R_Gt is the mean
+ground-truth point distance, R_Ch the Chamfer distance. All four in cm (shapes in metres times the dataset's
+`scale_to_metres`). The shape-matching literature's error: the geodesic distance on the target between the
+predicted and the ground-truth vertex, divided by sqrt(target area), x100; its PCK curve runs over
+thresholds 0..0.1 x sqrt(area). Every number is reported next to the identity baseline: the undeformed
+source, centred on the target as the network's input is, so that a table shows what the network adds.
+
+Shapes: pairs are lists of (i, j) dataset indices; per-pair errors are floats; PCK curves (T,).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import json
+import time
+from collections import Counter, OrderedDict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+import numpy as np
+import torch
+
+from ud2e.config import GeometryConfig, RunConfig
+from ud2e.data.pairs import faust_pairs, sample_pairs
+from ud2e.data.shape import correspondence_pairs
+from ud2e.deform.assignment import Anchors
+from ud2e.geodesic import METHOD_NOTES, GeodesicSolver, mesh_area
+from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
+from ud2e.metrics import chamfer_error, deformation_error, nearest_target_vertex, projection_error
+from ud2e.nn.model import UD2ENet
+
+PairSelection = Literal["intra", "inter", "all"]
+GeodesicChoice = Literal["auto", "heat", "dijkstra", "none"]
+FORMAT = "ud2e-metrics-v1"
+CM = 100.0
+PCK_MAX = 0.1  # PCK thresholds run over 0..PCK_MAX x sqrt(target area)
+CORRESPONDENCE_KEYS = ("C_De", "C_Pr", "geo")
+RECONSTRUCTION_KEYS = ("R_Gt", "R_Ch")
+
+
+@dataclass(frozen=True)
+class EvaluationOptions:
+    """What to evaluate.
+
+    Attributes:
+        pairs: "intra" (same subject), "inter" (different subjects) or "all" ordered pairs.
+        max_pairs: evaluate a seeded subset of this many pairs (None: every pair of the kind).
+        seed: seeds the pair subset, the reconstruction subset and the randomized Graclus of each shape.
+        template_index: dataset index of the fixed reconstruction template.
+        max_targets: deform the template onto a seeded subset of this many shapes (None: every other shape).
+        geodesic: "auto" (heat method when potpourri3d imports, else Dijkstra), "heat", "dijkstra" or "none".
+        pck_points: number of PCK thresholds in 0..0.1.
+    """
+
+    pairs: str = "all"
+    max_pairs: int | None = None
+    seed: int = 0
+    template_index: int = 0
+    max_targets: int | None = None
+    geodesic: str = "auto"
+    pck_points: int = 101
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first bad option."""
+        if self.pairs not in get_args(PairSelection):
+            raise ValueError(f"pairs must be one of {get_args(PairSelection)}, got {self.pairs!r}")
+        if self.geodesic not in get_args(GeodesicChoice):
+            raise ValueError(f"geodesic must be one of {get_args(GeodesicChoice)}, got {self.geodesic!r}")
+        for name in ("max_pairs", "max_targets"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}")
+        if self.pck_points < 2:
+            raise ValueError(f"pck_points must be >= 2, got {self.pck_points}")
+
+
+def check_ground_truth(dataset: Any) -> None:
+    """Raise ValueError unless `dataset` has at least 2 shapes and ground-truth correspondences."""
+    name = getattr(dataset, "name", type(dataset).__name__)
+    if len(dataset) < 2:
+        raise ValueError(f"dataset {name} has {len(dataset)} shapes; evaluation needs at least 2")
+    first = dataset[0]
+    if first.gt_index is None:
+        raise ValueError(
+            f"dataset {name} has no ground truth (shape {first.name} has gt_index None); evaluate a dataset "
+            "with correspondences (synth, faust, faust_r, dfaust, coma)"
+        )
+
+
+def count_pairs(subjects: list | None, n: int, kind: str) -> int:
+    """Number of ordered pairs of a kind over n shapes with the given subjects."""
+    total = n * (n - 1)
+    if kind == "all":
+        return total
+    intra = sum(c * (c - 1) for c in Counter(subjects).values())
+    return intra if kind == "intra" else total - intra
+
+
+def select_pairs(dataset: Any, kind: str, max_pairs: int | None, seed: int) -> list[tuple[int, int]]:
+    """The evaluated (source, target) pairs: every pair of the kind, or a seeded subset of `max_pairs`.
+
+    Args:
+        dataset: a dataset (`len`, and `subject(i)` for "intra" and "inter").
+        kind: "intra", "inter" or "all".
+        max_pairs: None for all pairs; more than exist also gives all of them.
+        seed: seeds the subset.
+
+    Returns:
+        Sorted list of (i, j), i != j.
+    """
+    if kind not in get_args(PairSelection):
+        raise ValueError(f"pairs must be one of {get_args(PairSelection)}, got {kind!r}")
+    n, name = len(dataset), getattr(dataset, "name", "dataset")
+    subjects = None
+    if kind != "all":
+        if not hasattr(dataset, "subject"):
+            raise ValueError(f"dataset {name} has no subjects, so it has no {kind} pairs; use --pairs all")
+        subjects = [dataset.subject(i) for i in range(n)]
+        if any(s is None for s in subjects):
+            raise ValueError(f"dataset {name}: some shapes have no known subject; use --pairs all")
+    count = count_pairs(subjects, n, kind)
+    if count == 0:
+        raise ValueError(f"dataset {name} of {n} shapes has no {kind} pairs (every shape its own subject?)")
+    if max_pairs is None or max_pairs >= count:
+        return faust_pairs(dataset, kind)
+    return sample_pairs(n, max_pairs, seed, subjects=subjects, kind=kind)
+
+
+class _ShapeCache:
+    """Prepared shapes by dataset index (least recently used dropped): each is decimated and prepared once."""
+
+    def __init__(self, dataset: Any, geometry: GeometryConfig, seed: int, capacity: int = 128):
+        self.dataset, self.geometry, self.seed, self.capacity = dataset, geometry, seed, capacity
+        self.scale = float(getattr(dataset, "scale_to_metres", 1.0) or 1.0)
+        self._items: OrderedDict[int, dict] = OrderedDict()
+
+    def get(self, i: int) -> dict:
+        if i in self._items:
+            self._items.move_to_end(i)
+            return self._items[i]
+        shape = self.dataset[i]
+        dec = shape.decimated
+        if dec is not None and self.scale != 1.0:
+            dec = type(dec)(verts=np.asarray(dec.verts) * self.scale, faces=dec.faces, vertex_map=dec.vertex_map)
+        # the randomized Graclus of shape i depends on (seed, i) only, not on the order shapes are visited in
+        gen = torch.Generator().manual_seed(int(self.seed) * 1_000_003 + int(i))
+        prepared = prepare_shape(shape.verts * self.scale, shape.faces, self.geometry,
+                                 network_prepare=UD2ENet.prepare, generator=gen, decimation=dec)
+        item = {"shape": shape, "prepared": prepared, "anchors": None, "solver": None}
+        self._items[i] = item
+        if len(self._items) > self.capacity:
+            self._items.popitem(last=False)
+        return item
+
+
+@torch.no_grad()
+def source_anchors(src: PreparedShape, geometry: GeometryConfig) -> Anchors:
+    """Control nodes of every full-resolution source vertex, by the run's assignment ("trace" or "knn")."""
+    if src.geometry != geometry:
+        src = dataclasses.replace(src, geometry=geometry)
+    return full_resolution_source_anchors(src)
+
+
+@torch.no_grad()
+def predict_deformed(model: UD2ENet, src: PreparedShape, tgt: PreparedShape, anchors: Anchors) -> np.ndarray:
+    """The full-resolution source deformed onto the target by the network, in the target's frame (V_s, 3)."""
+    model.eval()
+    device = next(model.parameters()).device
+    output = model(src.prepared.inputs.to(device), tgt.prepared.inputs.to(device), both_directions=False)
+    transforms = type(output.transforms_st)(*(t.cpu() for t in output.transforms_st))
+    return deform_full_resolution(src, tgt.center, transforms, anchors).numpy().astype(np.float64)
+
+
+def identity_deformed(src: PreparedShape, tgt: PreparedShape) -> np.ndarray:
+    """The identity baseline: the source unchanged, centred where the network centres it (target's frame)."""
+    return src.verts - src.center + tgt.center
+
+
+def pck_curve(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """Fraction of errors <= each threshold (non-finite errors never count as correct)."""
+    errors = np.sort(np.where(np.isfinite(errors), errors, np.inf))
+    return np.searchsorted(errors, thresholds, side="right") / max(len(errors), 1)
+
+
+def _entry(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: np.ndarray) -> dict[str, dict]:
+    tgt = item["prepared"]
+    return {
+        who: {
+            "C_De": CM * deformation_error(d, tgt.verts, gs, gt),
+            "C_Pr": CM * projection_error(d, tgt.verts, gs, gt),
+        }
+        for who, d in deformed.items()
+    }
+
+
+def _geodesic(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: np.ndarray, method: str):
+    """Per method: normalized geodesic errors (R,) of the nearest-vertex map; None for a point cloud."""
+    tgt = item["prepared"]
+    if len(tgt.faces) == 0:
+        return None, None
+    if item["solver"] is None:
+        item["solver"] = (GeodesicSolver(tgt.verts, tgt.faces, method), np.sqrt(mesh_area(tgt.verts, tgt.faces)))
+    solver, root_area = item["solver"]
+    maps = np.stack([nearest_target_vertex(d[gs], tgt.verts) for d in deformed.values()])
+    errors = solver.pair_distances(gt, maps) / root_area
+    return dict(zip(deformed, errors)), solver.method
+
+
+def _finite_mean(values: list[float | None]) -> float | None:
+    kept = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(kept)) if kept else None
+
+
+def evaluate_model(
+    model: UD2ENet, config: RunConfig, dataset: Any, options: EvaluationOptions = EvaluationOptions(), *,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Every error of the module docstring, per pair and averaged, for the model and the identity baseline.
+
+    Args:
+        model: the network (any device; shapes are prepared on the CPU).
+        config: the run's configuration (its geometry decides decimation and assignment).
+        dataset: shapes with ground truth (`gt_index`), optionally `subject(i)` and `scale_to_metres`.
+        options: pair selection, template, geodesic method.
+        progress: show a tqdm bar over pairs and reconstructions.
+
+    Returns:
+        The report: "options", "dataset", "units", "geodesic_method", "means" {"model", "identity"},
+        "correspondence" and "reconstruction" (per pair), "pck", "seconds".
+    """
+    options.validate()
+    check_ground_truth(dataset)
+    n = len(dataset)
+    if not 0 <= options.template_index < n:
+        raise ValueError(f"template_index must be in 0..{n - 1} for {dataset.name}, got {options.template_index}")
+    pairs = select_pairs(dataset, options.pairs, options.max_pairs, options.seed)
+    others = [j for j in range(n) if j != options.template_index]
+    if options.max_targets is not None and options.max_targets < len(others):
+        rng = np.random.default_rng([options.seed, 104729])
+        others = sorted(int(j) for j in rng.choice(others, size=options.max_targets, replace=False))
+    cache = _ShapeCache(dataset, config.geometry, options.seed)
+    thresholds = np.linspace(0.0, PCK_MAX, options.pck_points)
+    pck_sums = {"model": np.zeros_like(thresholds), "identity": np.zeros_like(thresholds)}
+    geodesic_method = None
+    correspondence, reconstruction = [], []
+    t_start = time.perf_counter()
+    times = {"network": 0.0, "geodesic": 0.0, "other": 0.0}
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(pairs) + len(others), desc="evaluate", unit="pair", disable=not progress,
+               dynamic_ncols=True)
+    for i, j in pairs:
+        t0 = time.perf_counter()
+        a, b = cache.get(i), cache.get(j)
+        gs, gt = correspondence_pairs(a["shape"], b["shape"])
+        if a["anchors"] is None:
+            a["anchors"] = source_anchors(a["prepared"], config.geometry)
+        t1 = time.perf_counter()
+        deformed = {"model": predict_deformed(model, a["prepared"], b["prepared"], a["anchors"]),
+                    "identity": identity_deformed(a["prepared"], b["prepared"])}
+        t2 = time.perf_counter()
+        entry = _entry(b, deformed, gs, gt)
+        t3 = time.perf_counter()
+        if options.geodesic != "none":
+            errors, geodesic_method = _geodesic(b, deformed, gs, gt, options.geodesic)
+            for who in deformed:
+                mean = None if errors is None else _finite_mean(list(errors[who]))
+                entry[who]["geo"] = None if mean is None else CM * mean
+                if errors is not None:
+                    pck_sums[who] += pck_curve(errors[who], thresholds)
+        t4 = time.perf_counter()
+        times["network"] += t2 - t1
+        times["geodesic"] += t4 - t3
+        times["other"] += (t1 - t0) + (t3 - t2)
+        correspondence.append({"source": i, "target": j, "source_name": a["shape"].name,
+                               "target_name": b["shape"].name, **entry, "seconds": t4 - t0})
+        bar.update(1)
+    template = options.template_index
+    for j in others:
+        t0 = time.perf_counter()
+        a, b = cache.get(template), cache.get(j)
+        gs, gt = correspondence_pairs(a["shape"], b["shape"])
+        if a["anchors"] is None:
+            a["anchors"] = source_anchors(a["prepared"], config.geometry)
+        t1 = time.perf_counter()
+        deformed = {"model": predict_deformed(model, a["prepared"], b["prepared"], a["anchors"]),
+                    "identity": identity_deformed(a["prepared"], b["prepared"])}
+        t2 = time.perf_counter()
+        tgt = b["prepared"].verts
+        entry = {who: {"R_Gt": CM * deformation_error(d, tgt, gs, gt), "R_Ch": CM * chamfer_error(d, tgt)}
+                 for who, d in deformed.items()}
+        times["network"] += t2 - t1
+        times["other"] += (t1 - t0) + (time.perf_counter() - t2)
+        reconstruction.append({"template": template, "target": j, "target_name": b["shape"].name, **entry})
+        bar.update(1)
+    bar.close()
+
+    means = {}
+    for who in ("model", "identity"):
+        row = {key: _finite_mean([p[who].get(key) for p in correspondence]) for key in CORRESPONDENCE_KEYS}
+        row.update({key: _finite_mean([r[who][key] for r in reconstruction]) for key in RECONSTRUCTION_KEYS})
+        means[who] = {key: row[key] for key in (*RECONSTRUCTION_KEYS, *CORRESPONDENCE_KEYS)}
+    have_pck = options.geodesic != "none" and geodesic_method is not None
+    return {
+        "format": FORMAT,
+        "options": asdict(options),
+        "dataset": {"name": dataset.name, "shapes": n, "scale_to_metres": cache.scale,
+                    "template_name": cache.get(template)["shape"].name},
+        "units": {"R_Gt": "cm", "R_Ch": "cm", "C_De": "cm", "C_Pr": "cm",
+                  "geo": "mean geodesic error of the nearest-vertex map / sqrt(target area) x 100"},
+        "geodesic_method": geodesic_method if have_pck else None,
+        "geodesic_note": METHOD_NOTES.get(geodesic_method) if have_pck else None,
+        "means": means,
+        "pck": {
+            "threshold_unit": "geodesic error / sqrt(target area)",
+            "thresholds": thresholds.tolist(),
+            **({who: (s / len(pairs)).tolist() for who, s in pck_sums.items()} if have_pck else {}),
+        },
+        "counts": {"pairs": len(pairs), "reconstructions": len(reconstruction)},
+        "seconds": {"total": time.perf_counter() - t_start, **times,
+                    "per_pair": float(np.mean([p["seconds"] for p in correspondence]))},
+        "correspondence": correspondence,
+        "reconstruction": reconstruction,
+    }
+
+
+def evaluate_checkpoint(
+    checkpoint: str, dataset: Any, options: EvaluationOptions = EvaluationOptions(), *,
+    device: torch.device | None = None, progress: bool = True,
+) -> dict[str, Any]:
+    """Load a checkpoint written by `ud2e train` and evaluate it (see `evaluate_model`).
+
+    Args:
+        checkpoint: path of a `checkpoint.pt`.
+        dataset: shapes with ground truth.
+        options: what to evaluate.
+        device: where the network runs (default CPU).
+        progress: show a progress bar.
+
+    Returns:
+        The report of `evaluate_model` plus "checkpoint" {"path", "step", "config"}.
+    """
+    from ud2e.checkpoint import load_checkpoint
+    from ud2e.config import config_to_dict
+
+    options.validate()
+    check_ground_truth(dataset)
+    payload = load_checkpoint(checkpoint)
+    config: RunConfig = payload["config"]
+    model = UD2ENet(config.model)
+    model.load_state_dict(payload["model"])
+    model.to(device or torch.device("cpu"))
+    report = evaluate_model(model, config, dataset, options, progress=progress)
+    return {**report, "checkpoint": {"path": str(checkpoint), "step": int(payload["step"]),
+                                     "config": config_to_dict(config)}}
+
+
+def _cell(value: float | None, digits: int = 2) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
+def metrics_markdown(report: dict[str, Any]) -> str:
+    """The report as Markdown: a summary table (model and identity rows) and one row per pair."""
+    ds, opts, counts = report["dataset"], report["options"], report["counts"]
+    ckpt = report.get("checkpoint", {})
+    lines = [
+        f"# Evaluation of {ckpt.get('path', 'a model')} (step {ckpt.get('step', '?')}) on {ds['name']}",
+        "",
+        f"{counts['pairs']} {opts['pairs']} pairs (seed {opts['seed']}); reconstruction: template "
+        f"{ds['template_name']} onto {counts['reconstructions']} shapes. R_Gt, R_Ch, C_De, C_Pr in cm "
+        f"(scale to metres {ds['scale_to_metres']:g}); geo = mean geodesic error / sqrt(area) x 100 "
+        f"({report['geodesic_method'] or 'not computed'}).",
+        "",
+        "| | R_Gt | R_Ch | C_De | C_Pr | geo |",
+        "|---|---|---|---|---|---|",
+    ]
+    for who in ("identity", "model"):
+        m = report["means"][who]
+        lines.append(f"| {who} | " + " | ".join(_cell(m[k]) for k in ("R_Gt", "R_Ch", "C_De", "C_Pr", "geo")) + " |")
+    if "model" in report["pck"]:
+        thr = np.asarray(report["pck"]["thresholds"])
+        picks = [k for k in (0.025, 0.05, 0.1) if np.isclose(thr, k).any()]
+        if picks:
+            lines += ["", "| PCK at geodesic error / sqrt(area) <= | " + " | ".join(f"{k:g}" for k in picks) + " |",
+                      "|---|" + "---|" * len(picks)]
+            for who in ("identity", "model"):
+                curve = np.asarray(report["pck"][who])
+                lines.append(f"| {who} | " + " | ".join(f"{curve[np.isclose(thr, k)][0]:.3f}" for k in picks) + " |")
+    lines += ["", "| source | target | C_De | C_Pr | geo | identity C_De | identity C_Pr | identity geo |",
+              "|---|---|---|---|---|---|---|---|"]
+    for p in report["correspondence"]:
+        cells = [_cell(p[who].get(k)) for who in ("model", "identity") for k in CORRESPONDENCE_KEYS]
+        lines.append(f"| {p['source_name']} | {p['target_name']} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(report: dict[str, Any], out_dir: str | Path) -> dict[str, Path]:
+    """Write OUT/metrics.json, OUT/metrics.md and (with geodesics) OUT/pck.png; return their paths."""
+    from ud2e.viz.curves import plot_pck
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out / "metrics.json", "markdown": out / "metrics.md"}
+    tmp = paths["json"].with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=1, allow_nan=False) + "\n")
+    tmp.replace(paths["json"])
+    paths["markdown"].write_text(metrics_markdown(report))
+    pck = report["pck"]
+    if "model" in pck:
+        paths["pck"] = plot_pck(
+            pck["thresholds"], {"model": pck["model"], "identity": pck["identity"]}, out / "pck.png",
+            xlabel="geodesic error / sqrt(target area)",
+            title=f"{report['dataset']['name']}: {report['counts']['pairs']} {report['options']['pairs']} pairs",
+        )
+    return paths

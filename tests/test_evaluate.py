@@ -1,0 +1,184 @@
+"""Evaluation on hand-made shape datasets with an identity-initialized tiny model: known answers."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from ud2e.config import GeometryConfig, ModelConfig, RunConfig
+from ud2e.data.shape import Shape
+from ud2e.evaluate import (
+    EvaluationOptions,
+    count_pairs,
+    evaluate_model,
+    metrics_markdown,
+    pck_curve,
+    select_pairs,
+    source_anchors,
+    write_report,
+)
+from ud2e.nn.model import UD2ENet
+
+TINY = RunConfig(
+    name="tiny",
+    model=ModelConfig(channels=(8, 8, 8, 8), global_dim=16, intrinsic_hidden=16, extrinsic_hidden=(16, 16),
+                      decoder_channels=8, head_hidden=8),
+    geometry=GeometryConfig(decimate_to=120),
+)
+WHOLE = TINY.replace(geometry=GeometryConfig(decimate_to=500))  # 162-vertex shapes are not decimated
+
+
+class Blobs:
+    """`n` wobbly spheres of one topology (gt_index = arange(V)), person = index // 2, in metres."""
+
+    def __init__(self, n=6, *, translate_only=False, scale_to_metres=1.0, subjects=True, ground_truth=True):
+        base = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+        self.faces = np.asarray(base.faces)
+        self.base = np.asarray(base.vertices)
+        self.n, self.translate_only, self.ground_truth = n, translate_only, ground_truth
+        self.scale_to_metres = scale_to_metres
+        self.name = "blobs"
+        if subjects:
+            self.subject = lambda i: i // 2
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        if not 0 <= i < self.n:
+            raise IndexError(i)
+        rng = np.random.default_rng(i)
+        v = self.base + rng.normal(size=3)  # a rigid move of the whole shape
+        if not self.translate_only:
+            v = v * (1 + 0.2 * np.sin(3 * self.base[:, [1]] + i)) + 0.05 * rng.normal(size=v.shape)
+        gt = np.arange(len(v)) if self.ground_truth else None
+        return Shape(name=f"blob_{i}", verts=v, faces=self.faces, gt_index=gt)
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return UD2ENet(TINY.model)
+
+
+def fast(**kw) -> EvaluationOptions:
+    return EvaluationOptions(**{"max_pairs": 4, "max_targets": 3, "geodesic": "dijkstra", **kw})
+
+
+def test_identity_initialized_model_equals_identity_baseline(model):
+    report = evaluate_model(model, TINY, Blobs(), fast(), progress=False)
+    assert report["counts"] == {"pairs": 4, "reconstructions": 3}
+    for pair in report["correspondence"] + report["reconstruction"]:
+        for key, value in pair["identity"].items():
+            assert value > 0.5  # the shapes differ by centimetres
+            assert pair["model"][key] == pytest.approx(value, rel=1e-5)
+    means = report["means"]
+    assert set(means["model"]) == {"R_Gt", "R_Ch", "C_De", "C_Pr", "geo"}
+    assert report["geodesic_method"] == "dijkstra"
+    np.testing.assert_allclose(report["pck"]["model"], report["pck"]["identity"])
+
+
+def test_identity_baseline_matches_hand_computation(model):
+    data = Blobs()
+    report = evaluate_model(model, WHOLE, data, fast(max_pairs=1), progress=False)
+    pair = report["correspondence"][0]
+    src, tgt = data[pair["source"]].verts.astype(np.float64), data[pair["target"]].verts.astype(np.float64)
+    moved = src - src.mean(0) + tgt.mean(0)
+    assert pair["identity"]["C_De"] == pytest.approx(100 * np.linalg.norm(moved - tgt, axis=1).mean(), rel=1e-9)
+    nearest = np.argmin(((moved[:, None] - tgt[None]) ** 2).sum(-1), axis=1)  # O(V^2) projection
+    assert pair["identity"]["C_Pr"] == pytest.approx(100 * np.linalg.norm(tgt[nearest] - tgt, axis=1).mean())
+    recon = report["reconstruction"][0]
+    src, tgt = data[0].verts.astype(np.float64), data[recon["target"]].verts.astype(np.float64)
+    moved = src - src.mean(0) + tgt.mean(0)
+    d = np.sqrt(((moved[:, None] - tgt[None]) ** 2).sum(-1))
+    assert recon["identity"]["R_Ch"] == pytest.approx(50 * (d.min(1).mean() + d.min(0).mean()))
+
+
+def test_translated_copies_are_matched_perfectly_by_the_baseline(model):
+    report = evaluate_model(model, TINY, Blobs(translate_only=True), fast(), progress=False)
+    for who in ("identity", "model"):
+        assert report["means"][who]["C_De"] < 1e-3  # cm: centring removes a translation
+        assert report["means"][who]["C_Pr"] == 0 and report["means"][who]["geo"] == 0
+        assert report["means"][who]["R_Ch"] < 1e-3
+        assert report["pck"][who][0] == 1.0  # every correspondence exact at threshold 0
+
+
+def test_errors_are_in_centimetres_of_the_scaled_data(model):
+    one = evaluate_model(model, WHOLE, Blobs(), fast(geodesic="none"), progress=False)
+    two = evaluate_model(model, WHOLE, Blobs(scale_to_metres=2.0), fast(geodesic="none"), progress=False)
+    for key in ("R_Gt", "R_Ch", "C_De", "C_Pr"):
+        assert two["means"]["identity"][key] == pytest.approx(2 * one["means"]["identity"][key], rel=1e-9)
+    assert one["means"]["model"]["geo"] is None and "model" not in one["pck"]
+
+
+def test_knn_assignment_is_used_for_the_full_resolution_source(model):
+    knn = TINY.replace(geometry=dataclasses.replace(TINY.geometry, assignment="knn"))
+    report = evaluate_model(model, knn, Blobs(), fast(max_pairs=2, geodesic="none"), progress=False)
+    for pair in report["correspondence"]:
+        assert pair["model"]["C_De"] == pytest.approx(pair["identity"]["C_De"], rel=1e-5)
+    from ud2e.evaluate import _ShapeCache
+
+    prepared = _ShapeCache(Blobs(), knn.geometry, 0).get(0)["prepared"]
+    anchors = source_anchors(prepared, knn.geometry)
+    assert anchors.index.shape == (162, knn.geometry.knn_anchors)
+    np.testing.assert_allclose(anchors.weight.sum(1).numpy(), 1.0, atol=1e-6)
+
+
+def test_pair_selection_counts_and_kinds():
+    data = Blobs(6)  # subjects 0, 0, 1, 1, 2, 2
+    assert len(select_pairs(data, "all", None, 0)) == 30
+    intra = select_pairs(data, "intra", None, 0)
+    inter = select_pairs(data, "inter", None, 0)
+    assert len(intra) == 6 and len(inter) == 24
+    assert all(i // 2 == j // 2 for i, j in intra) and all(i // 2 != j // 2 for i, j in inter)
+    subset = select_pairs(data, "inter", 5, seed=3)
+    assert len(subset) == 5 and set(subset) <= set(inter) and subset == select_pairs(data, "inter", 5, seed=3)
+    assert select_pairs(data, "intra", 100, 0) == intra  # more than exist: all of them
+    assert count_pairs([0, 0, 1], 3, "intra") == 2 and count_pairs([0, 0, 1], 3, "inter") == 4
+
+
+def test_pair_selection_errors():
+    with pytest.raises(ValueError, match="no subjects"):
+        select_pairs(Blobs(subjects=False), "intra", None, 0)
+    assert len(select_pairs(Blobs(subjects=False), "all", None, 0)) == 30
+    own = Blobs(4)
+    own.subject = lambda i: i  # synthetic humans: every sample its own subject
+    with pytest.raises(ValueError, match="no intra pairs"):
+        select_pairs(own, "intra", None, 0)
+    with pytest.raises(ValueError, match="pairs must be one of"):
+        select_pairs(own, "cross", None, 0)
+
+
+def test_bad_datasets_and_options(model):
+    with pytest.raises(ValueError, match="no ground truth"):
+        evaluate_model(model, TINY, Blobs(ground_truth=False), fast(), progress=False)
+    with pytest.raises(ValueError, match="template_index"):
+        evaluate_model(model, TINY, Blobs(), fast(template_index=6), progress=False)
+    with pytest.raises(ValueError, match="at least 2"):
+        evaluate_model(model, TINY, Blobs(1), fast(), progress=False)
+    for bad, match in [({"pairs": "both"}, "pairs must be"), ({"max_pairs": 0}, "max_pairs"),
+                       ({"geodesic": "exact"}, "geodesic must be")]:
+        with pytest.raises(ValueError, match=match):
+            EvaluationOptions(**bad).validate()
+
+
+def test_pck_curve_known_values():
+    thresholds = np.array([0.0, 0.1, 0.2, 0.3])
+    curve = pck_curve(np.array([0.0, 0.1, 0.25, np.inf]), thresholds)
+    np.testing.assert_allclose(curve, [0.25, 0.5, 0.5, 0.75])
+
+
+def test_write_report_files(model, tmp_path):
+    report = evaluate_model(model, TINY, Blobs(), fast(max_pairs=2, max_targets=1), progress=False)
+    paths = write_report(report, tmp_path / "out")
+    assert {p.name for p in paths.values()} == {"metrics.json", "metrics.md", "pck.png"}
+    data = json.loads(paths["json"].read_text())
+    assert data["means"] == report["means"] and len(data["correspondence"]) == 2
+    assert paths["pck"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = metrics_markdown(report)
+    assert "| identity |" in text and "| model |" in text and "blob_" in text
