@@ -82,7 +82,7 @@ def test_factorized_equals_per_edge_reference(act, dtype):
     edge_index, num_nodes = icosphere_edges(2)
     feats = torch.randn(num_nodes, 5, dtype=dtype)
     weight, bias = torch.randn(7, 10, dtype=dtype), torch.randn(7, dtype=dtype)
-    conv = EdgeConv(5, 7, norm=False, act=act).to(dtype)
+    conv = EdgeConv(5, 7, norm=None, act=act).to(dtype)
     conv.load_edge_mlp(weight, bias)
     out = conv(feats, neighbor_table(edge_index, num_nodes))
     expected = edge_conv_naive(feats, edge_index, weight, bias, act)
@@ -96,7 +96,7 @@ def test_gradients_match_reference():
     feats = torch.randn(num_nodes, 4, dtype=torch.float64, requires_grad=True)
     weight = torch.randn(6, 8, dtype=torch.float64, requires_grad=True)
     bias = torch.randn(6, dtype=torch.float64)
-    conv = EdgeConv(4, 6, norm=False).double()
+    conv = EdgeConv(4, 6, norm=None).double()
     conv.load_edge_mlp(weight.detach(), bias)
     probe = torch.randn(num_nodes, 6, dtype=torch.float64)
     (conv(feats, neighbor_table(edge_index, num_nodes)) * probe).sum().backward()
@@ -113,7 +113,7 @@ def test_gradients_match_reference():
 def test_gradcheck():
     torch.manual_seed(2)
     edge_index = torch.tensor([[0, 1, 1, 2, 2, 3, 0, 3], [1, 0, 2, 1, 3, 2, 3, 0]])
-    conv = EdgeConv(3, 2, norm=False).double()
+    conv = EdgeConv(3, 2, norm=None).double()
     feats = torch.randn(4, 3, dtype=torch.float64, requires_grad=True)
     table = neighbor_table(edge_index, 4)
     assert torch.autograd.gradcheck(lambda x: conv(x, table), (feats,))
@@ -122,14 +122,14 @@ def test_gradcheck():
 def test_batch_norm_after_max_normalizes_over_nodes():
     torch.manual_seed(3)
     edge_index, num_nodes = icosphere_edges(1)
-    conv = EdgeConv(3, 8, norm=True, act=False).train()
+    conv = EdgeConv(3, 8, norm="mesh", act=False).train()
     out = conv(torch.randn(num_nodes, 3) * 5 + 2, neighbor_table(edge_index, num_nodes))
     torch.testing.assert_close(out.mean(0), torch.zeros(8), atol=1e-5, rtol=0)
     torch.testing.assert_close(out.std(0, unbiased=False), torch.ones(8), atol=1e-3, rtol=0)
 
 
 def test_parameter_count_equals_edge_mlp():
-    conv = EdgeConv(16, 32, norm=False)
+    conv = EdgeConv(16, 32, norm=None)
     assert sum(p.numel() for p in conv.parameters()) == 2 * 16 * 32 + 32
 
 
@@ -144,3 +144,15 @@ def test_rejects_wrong_widths():
         conv(torch.randn(5, 3), torch.zeros(4, 1, dtype=torch.long))
     with pytest.raises(ValueError, match=r"weight must be \(4, 6\)"):
         conv.load_edge_mlp(torch.zeros(4, 3), torch.zeros(4))
+
+
+def test_batch_vector_normalizes_each_mesh_on_its_own():
+    torch.manual_seed(4)
+    edge_index, num_nodes = icosphere_edges(1)
+    table = neighbor_table(edge_index, num_nodes)
+    conv = EdgeConv(3, 5).train()
+    a, b = torch.randn(num_nodes, 3), torch.randn(num_nodes, 3) * 4 + 1
+    packed_table = torch.cat([table, table + num_nodes])  # two disjoint copies of the graph
+    batch = torch.arange(2).repeat_interleave(num_nodes)
+    out = conv(torch.cat([a, b]), packed_table, batch)
+    torch.testing.assert_close(out, torch.cat([conv(a, table), conv(b, table)]), atol=1e-5, rtol=1e-5)

@@ -1,5 +1,7 @@
 """Mesh encoder E_g, global encoder E_p and the EI-AE on small real hierarchies."""
 
+import inspect
+
 import pytest
 import torch
 import trimesh
@@ -9,7 +11,8 @@ from ud2e.mesh.graph import batch_graphs, mesh_edge_index
 from ud2e.mesh.hierarchy import build_hierarchy
 from ud2e.nn.edge_conv import neighbor_table
 from ud2e.nn.ei_autoencoder import ExtrinsicIntrinsicAutoencoder
-from ud2e.nn.encoders import GlobalEncoder, MeshEncoder, ResidualEdgeBlock, mlp
+from ud2e.nn.encoders import MLP, GlobalEncoder, MeshEncoder, ResidualEdgeBlock, mlp
+from ud2e.nn.norm import MeshNorm, make_norm
 from ud2e.nn.pooling import member_table
 
 
@@ -29,10 +32,27 @@ def tables(subdivisions=(2, 1), levels=4):
 
 def test_mlp_layers():
     plain = mlp([4, 8, 2], last_plain=True)
-    assert [type(m) for m in plain] == [nn.Linear, nn.BatchNorm1d, nn.ReLU, nn.Linear]
-    assert [type(m) for m in mlp([4, 2], last_plain=False)] == [nn.Linear, nn.BatchNorm1d, nn.ReLU]
+    assert isinstance(plain, MLP)
+    assert [type(m) for m in plain] == [nn.Linear, MeshNorm, nn.ReLU, nn.Linear]
+    assert [type(m) for m in mlp([4, 2], last_plain=False)] == [nn.Linear, MeshNorm, nn.ReLU]
+    # The index names of the nn.Sequential it replaced, so that old checkpoints load.
+    assert list(plain.state_dict()) == ["0.weight", "0.bias", "1.weight", "1.bias", "3.weight", "3.bias"]
     with pytest.raises(ValueError, match=r"got \(4,\)"):
         mlp([4], last_plain=True)
+    layer = mlp([4, 8, 2], last_plain=True, norm="layer")
+    assert [type(m) for m in layer] == [nn.Linear, nn.LayerNorm, nn.ReLU, nn.Linear]
+    assert list(layer.state_dict()) == list(plain.state_dict())
+
+
+def test_mesh_norm_erases_a_per_mesh_offset_and_layer_norm_keeps_it():
+    """Why the layers after a concatenated global feature use LayerNorm: W_h h is constant over a mesh's nodes."""
+    torch.manual_seed(6)
+    feats, offset = torch.randn(6, 5), torch.randn(5)
+    mesh, layer = make_norm("mesh", 5), make_norm("layer", 5)
+    torch.testing.assert_close(mesh(feats + offset), mesh(feats))
+    assert not torch.allclose(layer(feats + offset), layer(feats))
+    with pytest.raises(ValueError, match="norm must be one of .* got 'batch'"):
+        inspect.unwrap(make_norm)("batch", 5)
 
 
 def test_residual_block_is_two_convs_plus_projection():
@@ -53,17 +73,21 @@ def test_mesh_encoder_outputs_coarsest_level():
     assert torch.isfinite(feats).all()
     with pytest.raises(ValueError, match="4 levels; got 3 neighbour tables and 3 member tables"):
         encoder(hier.levels[0].verts, neighbors[:3], members)
+    with pytest.raises(ValueError, match="4 levels; got 3 batch vectors"):
+        encoder(hier.levels[0].verts, neighbors, members, [level.batch for level in hier.levels[:3]])
 
 
-def test_mesh_encoder_keeps_meshes_apart():
-    """In eval mode (no batch statistics) the features of mesh 0 do not depend on mesh 1."""
+@pytest.mark.parametrize("train", [True, False])
+def test_mesh_encoder_keeps_meshes_apart(train):
+    """Normalized per mesh, in either mode, the features of mesh 0 do not depend on mesh 1."""
     torch.manual_seed(1)
     hier, neighbors, members = tables()
-    encoder = MeshEncoder(3, (8, 8, 8, 8)).eval()
+    batches = [level.batch for level in hier.levels]
+    encoder = MeshEncoder(3, (8, 8, 8, 8)).train(train)
     verts = hier.levels[0].verts
     moved = verts.clone()
     moved[hier.levels[0].batch == 1] += torch.randn(int((hier.levels[0].batch == 1).sum()), 3)
-    before, after = encoder(verts, neighbors, members), encoder(moved, neighbors, members)
+    before, after = encoder(verts, neighbors, members, batches), encoder(moved, neighbors, members, batches)
     graph0 = hier.graph.batch == 0
     torch.testing.assert_close(before[graph0], after[graph0])
     assert not torch.allclose(before[~graph0], after[~graph0])
@@ -74,10 +98,14 @@ def test_global_encoder_is_a_max_per_mesh():
     batch = torch.tensor([0, 0, 0, 1, 1])
     encoder = GlobalEncoder(4, (6,), 5).eval()
     feats = torch.randn(5, 4)
-    h = encoder(feats, member_table(batch, 2))
-    per_node = encoder.mlp(feats)
+    h = encoder(feats, member_table(batch, 2), batch)
+    per_node = encoder.mlp(feats, batch)
     torch.testing.assert_close(h, torch.stack([per_node[:3].amax(0), per_node[3:].amax(0)]))
     assert (h >= 0).all()  # ends with ReLU, as in PointNet
+    # A per-mesh offset of X (E_g passes the mesh's position on) reaches h; MeshNorm would erase it.
+    shifted = encoder(feats + (batch == 1)[:, None] * torch.randn(4), member_table(batch, 2), batch)
+    torch.testing.assert_close(shifted[0], h[0])
+    assert not torch.allclose(shifted[1], h[1])
 
 
 def test_ei_autoencoder_shapes_and_bottleneck():
@@ -91,6 +119,8 @@ def test_ei_autoencoder_shapes_and_bottleneck():
     assert canonical.shape == (7, 3) and synth.shape == (7, 8)
     assert (canonical < 0).any()  # the bottleneck is a bare Linear (no ReLU)
     assert isinstance(ae.intrinsic[-1], nn.Linear) and isinstance(ae.extrinsic[-1], nn.ReLU)
+    assert not any(isinstance(m, MeshNorm) for m in [*ae.intrinsic, *ae.extrinsic])
+    assert sum(isinstance(m, nn.LayerNorm) for m in [*ae.intrinsic, *ae.extrinsic]) == 4
     assert sum(isinstance(m, nn.Linear) for m in ae.intrinsic) == 2
     assert sum(isinstance(m, nn.Linear) for m in ae.extrinsic) == 3
     with pytest.raises(ValueError, match="two widths"):

@@ -223,3 +223,96 @@ def test_runs_on_another_device_without_code_changes():
                model.named_buffers())
     source = "".join(p.read_text() for p in (Path(__file__).parents[2] / "src/ud2e/nn").glob("*.py"))
     assert ".cuda(" not in source and '"cuda"' not in source
+
+
+def test_training_and_inference_compute_the_same_function():
+    """Normalization uses the batch's own statistics in both modes, so eval() changes nothing."""
+    torch.manual_seed(3)
+    model = UD2ENet(TINY)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    src, tgt = inputs((2, 1.0)), inputs((1, 1.0))
+    with torch.no_grad():
+        model.train()
+        a = model(src, tgt)
+        model.eval()
+        b = model(src, tgt)
+    assert torch.allclose(a.transforms_st.trans, b.transforms_st.trans)
+    assert torch.allclose(a.transforms_st.rot, b.transforms_st.rot)
+    assert not torch.allclose(a.transforms_st.trans, torch.zeros_like(a.transforms_st.trans))
+
+
+@pytest.mark.parametrize("variant", ["full", "ge"])
+@pytest.mark.parametrize("train", [True, False])
+def test_deformation_follows_the_target_alone(variant, train):
+    """One pair per batch: changing only the target changes the source's deformation (per-mesh statistics after
+    the concatenated h_t erased it), and train() and eval() give identical outputs."""
+    torch.manual_seed(1)
+    model = UD2ENet(dataclasses.replace(TINY, variant=variant))
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    src, tgt = inputs((2, 1.0)), inputs((1, 0.5), seed=1)
+    tgt_changed = tgt._replace(feats=tgt.feats * torch.tensor([1.3, 0.8, 1.0]) + torch.tensor([0.1, 0.0, -0.2]))
+    with torch.no_grad():
+        out = model.train(train)(src, tgt, both_directions=False)
+        changed = model(src, tgt_changed, both_directions=False)
+        other_mode = model.train(not train)(src, tgt, both_directions=False)
+    assert not torch.allclose(out.global_t, changed.global_t)
+    assert torch.equal(out.feats_s, changed.feats_s) and torch.equal(out.global_s, changed.global_s)
+    for name in ("rot", "trans"):
+        a, b = getattr(out.transforms_st, name), getattr(changed.transforms_st, name)
+        assert (a - b).abs().max() > 1e-3, name
+        assert torch.equal(a, getattr(other_mode.transforms_st, name)), name
+    if variant == "full":
+        assert (out.synth_t - changed.synth_t).abs().max() > 1e-3
+        assert torch.equal(out.canonical_s, changed.canonical_s)
+
+
+# Recorded with the BatchNorm1d(track_running_stats=False) model before MeshNorm replaced it: keys and shapes of
+# the "cpu" preset's state_dict, and (batchnorm_reference.pt) a one-mesh pair through a small model in training
+# mode: REF after torch.manual_seed(5) and p += 0.3 * randn for every parameter, source icosphere(1), target
+# icosphere(1) with y scaled by 0.7, hierarchies with generator seeds 0 and 1; outputs in float32 and float64.
+REF = ModelConfig(channels=(4, 6, 8, 8), global_dim=8, canonical_dim=3, intrinsic_hidden=8,
+                  extrinsic_hidden=(8, 8), decoder_channels=6, head_hidden=4)
+RECORDED = Path(__file__).parent
+
+
+def test_state_dict_keys_and_shapes_are_unchanged():
+    recorded = (RECORDED / "state_dict_keys_cpu.txt").read_text().split("\n")
+    state = UD2ENet(PRESETS["cpu"].model).state_dict()
+    assert [f"{k} {','.join(map(str, state[k].shape))}" for k in sorted(state)] == [r for r in recorded if r]
+
+
+def unflatten(flat: torch.Tensor, shapes) -> list[torch.Tensor]:
+    sizes = [int(torch.Size(s).numel()) for s in shapes]
+    return [t.reshape(s) for t, s in zip(flat.split(sizes), shapes)]
+
+
+def recorded_inputs(side: dict, dtype: torch.dtype) -> GraphInputs:
+    tables = [t.long() for t in unflatten(side["tables"], side["shapes"])]
+    neighbors, members = tables[: side["levels"]], tables[side["levels"] :]
+    batches = tuple(torch.zeros(t.shape[0], dtype=torch.long) for t in neighbors)
+    graph_members = torch.arange(neighbors[-1].shape[0])[None]
+    return GraphInputs(side["feats"].to(dtype), tuple(neighbors), tuple(members), batches, graph_members)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_one_mesh_encoders_match_the_batchnorm_reference(dtype):
+    """A BatchNorm-era state_dict loads strictly, and on a one-mesh batch the mesh encoder E_g (MeshNorm) computes
+    what that model computed. E_p, the EI-AE and the decoder now use LayerNorm (BatchNorm over one mesh erased the
+    target's h and position there), so their recorded outputs no longer apply and are not compared."""
+    ref = torch.load(RECORDED / "batchnorm_reference.pt")
+    model = UD2ENet(REF).train()
+    model.load_state_dict(dict(zip(ref["keys"], unflatten(ref["params"], ref["param_shapes"]))), strict=True)
+    model.to(dtype)
+    with torch.no_grad():
+        out = model(recorded_inputs(ref["src"], dtype), recorded_inputs(ref["tgt"], dtype))
+    got = {"feats_s": out.feats_s, "feats_t": out.feats_t}
+    expected = ref["out32" if dtype == torch.float32 else "out64"]
+    atol = 5e-5 if dtype == torch.float32 else 1e-9
+    recorded = dict(zip(expected["names"], unflatten(expected["values"], expected["shapes"])))
+    assert set(got) <= set(recorded)
+    for name in got:
+        torch.testing.assert_close(got[name], recorded[name], atol=atol, rtol=0, msg=name)

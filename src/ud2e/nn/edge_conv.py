@@ -7,9 +7,11 @@ and a non-decreasing activation commutes with max. So
 
 runs the two linear maps once per node and only a gather + max per edge. The neighbour table is padded with
 the node itself, so the max also sees the node (like DGCNN's kNN, which contains the point), and padded slots
-never change the result. Normalization (BatchNorm over nodes) is applied after the max.
+never change the result. Normalization is applied after the max: `MeshNorm` (over the nodes of each mesh, in
+the mesh encoder) or `nn.LayerNorm` (over the channels of each node, in the deformation decoder, which sees the
+target's global feature; see ud2e.nn.norm).
 
-Shapes: edge_index (2, E) -> neighbors (N, K) with K = 1 + max degree; feats (N, C_in) -> (N, C_out).
+Shapes: edge_index (2, E) -> neighbors (N, K) with K = 1 + max degree; feats (N, C_in), batch (N,) -> (N, C_out).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ from __future__ import annotations
 import torch
 from jaxtyping import Float, Int
 from torch import Tensor, nn
+
+from ud2e.nn.norm import Norm, apply_norm, make_norm
 
 __all__ = ["EdgeConv", "neighbor_table"]
 
@@ -67,16 +71,19 @@ class EdgeConv(nn.Module):
     """EdgeConv with a one-layer edge MLP, max aggregation, computed in factorized form.
 
     Same parameters (2 C_in C_out + C_out) and same output as the per-edge form
-    max_j act(W [x_i, x_j - x_i] + b) when `norm=False`.
+    max_j act(W [x_i, x_j - x_i] + b) when `norm=None`.
 
     Args:
         in_channels: C_in.
         out_channels: C_out.
-        norm: BatchNorm1d over nodes after the max (True) or none (False).
+        norm: normalization after the max: "mesh" (`MeshNorm`, per mesh over nodes), "layer" (`nn.LayerNorm`,
+            per node over channels) or None.
         act: apply LeakyReLU(0.2) at the end (False gives a purely linear message and max).
     """
 
-    def __init__(self, in_channels: int, out_channels: int, *, norm: bool = True, act: bool = True) -> None:
+    def __init__(
+        self, in_channels: int, out_channels: int, *, norm: Norm | None = "mesh", act: bool = True
+    ) -> None:
         super().__init__()
         if in_channels < 1 or out_channels < 1:
             raise ValueError(f"channels must be positive, got in={in_channels}, out={out_channels}")
@@ -85,7 +92,7 @@ class EdgeConv(nn.Module):
         # center = W_a - W_b acting on x_i (carries the bias b); neighbor = W_b acting on x_j.
         self.center = nn.Linear(in_channels, out_channels, bias=True)
         self.neighbor = nn.Linear(in_channels, out_channels, bias=False)
-        self.norm = nn.BatchNorm1d(out_channels) if norm else nn.Identity()
+        self.norm: nn.Module | None = None if norm is None else make_norm(norm, out_channels)
         self.act = act
 
     @torch.no_grad()
@@ -107,10 +114,13 @@ class EdgeConv(nn.Module):
         self.center.bias.copy_(bias)
         self.neighbor.weight.copy_(w_b)
 
-    def forward(self, feats: Float[Tensor, "N C"], neighbors: Int[Tensor, "N K"]) -> Float[Tensor, "N O"]:
+    def forward(
+        self, feats: Float[Tensor, "N C"], neighbors: Int[Tensor, "N K"], batch: Int[Tensor, " N"] | None = None
+    ) -> Float[Tensor, "N O"]:
         """Args:
             feats: (N, C_in) node features.
             neighbors: (N, K) table from `neighbor_table` (row i contains i).
+            batch: (N,) mesh id of every node, for a `MeshNorm`; None means one mesh.
 
         Returns:
             (N, C_out) features.
@@ -122,7 +132,9 @@ class EdgeConv(nn.Module):
                 f"neighbors has {neighbors.shape[0]} rows but feats has {feats.shape[0]} nodes"
             )
         messages = self.neighbor(feats)[neighbors].amax(dim=1)  # (N, K, C_out) -> (N, C_out)
-        out = self.norm(self.center(feats) + messages)
+        out = self.center(feats) + messages
+        if self.norm is not None:
+            out = apply_norm(self.norm, out, batch)
         return nn.functional.leaky_relu(out, NEGATIVE_SLOPE) if self.act else out
 
     def extra_repr(self) -> str:

@@ -3,8 +3,10 @@
 The intrinsic encoder I maps a source node's local feature and the source's global feature to coordinates in
 the shared canonical shape, C = I(X_s + h_s); the extrinsic decoder I^-1 synthesizes, at the source's nodes, the
 features the target has there, Y_t = I^-1(C + h_t) (+ is concatenation, h broadcast to the nodes of its mesh).
-Two encoder layers (Linear + BN + ReLU, then a bare bottleneck Linear to e), three decoder layers (Linear +
-BN + ReLU each).
+Two encoder layers (Linear + LayerNorm + ReLU, then a bare bottleneck Linear to e), three decoder layers
+(Linear + LayerNorm + ReLU each). The normalization is per node over channels (`nn.LayerNorm`), not per mesh:
+W_h h is the same at every node of a mesh, and per-mesh statistics would subtract it, erasing h (see
+ud2e.nn.norm). `batch` only picks each node's global feature.
 
 Shapes: X_s (N_s, c), h (B, d), batch (N_s,) -> C (N_s, e), Y_t (N_s, c).
 """
@@ -59,8 +61,10 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
         super().__init__()
         if len(extrinsic_hidden) != 2:
             raise ValueError(f"extrinsic_hidden must hold two widths, got {tuple(extrinsic_hidden)}")
-        self.intrinsic = mlp([local_dim + global_dim, intrinsic_hidden, canonical_dim], last_plain=True)
-        self.extrinsic = mlp([canonical_dim + global_dim, *extrinsic_hidden, local_dim], last_plain=False)
+        self.intrinsic = mlp([local_dim + global_dim, intrinsic_hidden, canonical_dim], last_plain=True,
+                             norm="layer")
+        self.extrinsic = mlp([canonical_dim + global_dim, *extrinsic_hidden, local_dim], last_plain=False,
+                             norm="layer")
 
     def encode(
         self, feats: Float[Tensor, "N C"], global_feat: Float[Tensor, "B D"], batch: Int[Tensor, " N"]
@@ -75,7 +79,7 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
         Returns:
             (N, e).
         """
-        return self.intrinsic(torch.cat([feats, broadcast_global(global_feat, batch)], dim=1))
+        return self.intrinsic(torch.cat([feats, broadcast_global(global_feat, batch)], dim=1), batch)
 
     def decode(
         self, canonical: Float[Tensor, "N E"], global_feat: Float[Tensor, "B D"], batch: Int[Tensor, " N"]
@@ -90,4 +94,4 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
         Returns:
             (N, c).
         """
-        return self.extrinsic(torch.cat([canonical, broadcast_global(global_feat, batch)], dim=1))
+        return self.extrinsic(torch.cat([canonical, broadcast_global(global_feat, batch)], dim=1), batch)

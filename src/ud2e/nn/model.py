@@ -3,10 +3,16 @@
 `UD2ENet.prepare` turns a `MeshHierarchy` into the index tables the network reads (constants of the mesh, built
 without gradient, cheap enough for data-loader workers); `forward` encodes source and target once each with the
 same weights and decodes source -> target and, by default, target -> source. Source batch i pairs with target
-batch i; the two sides may have different vertex and node counts.
+batch i; the two sides may have different vertex and node counts. The mesh encoder E_g normalizes with
+`MeshNorm` over the nodes of each mesh (the level's batch vector reaches each one). Everything after it uses
+`nn.LayerNorm` over the channels of each node instead: per-mesh statistics remove whatever is constant over a
+mesh's nodes, which is W_h h in every layer that sees a global feature h concatenated to the nodes (the EI-AE,
+the deformation decoder: the deformation would not depend on the target) and the mesh's position in E_g's
+output (E_p: h would not see where the target is). Either way a mesh's outputs do not depend on the other
+meshes packed with it, and train and eval mode compute the same function.
 
-Shapes: hierarchy (levels V_0 > ... > V_{L-1} = N) -> GraphInputs; X (N, c), h (B, d), C (N, e), Y (N, c),
-rot (N, 3, 3), trans (N, 3).
+Shapes: hierarchy (levels V_0 > ... > V_{L-1} = N) -> GraphInputs; batches[l] (V_l,); X (N, c), h (B, d),
+C (N, e), Y (N, c), rot (N, 3, 3), trans (N, 3).
 """
 
 from __future__ import annotations
@@ -36,19 +42,25 @@ class GraphInputs(NamedTuple):
         feats: (V_0, C_in) input features of the finest level (xyz).
         neighbors: L tables, `neighbors[l]` (V_l, K_l) from `neighbor_table`; the last is the deformation graph's.
         members: L - 1 tables, `members[l]` (V_{l+1}, P_l) from `member_table(clusters[l])`.
-        graph_batch: (N,) mesh id of every deformation-graph node.
+        batches: L vectors, `batches[l]` (V_l,) sorted mesh id of every level-l vertex (for the normalization);
+            the last is `graph_batch`.
         graph_members: (B, P) nodes of each mesh, for the global max pool.
     """
 
     feats: Tensor
     neighbors: tuple[Tensor, ...]
     members: tuple[Tensor, ...]
-    graph_batch: Tensor
+    batches: tuple[Tensor, ...]
     graph_members: Tensor
 
     @property
     def num_graphs(self) -> int:
         return self.graph_members.shape[0]
+
+    @property
+    def graph_batch(self) -> Tensor:
+        """(N,) mesh id of every deformation-graph node."""
+        return self.batches[-1]
 
     def to(self, device: torch.device | str) -> GraphInputs:
         """The same inputs on `device`."""
@@ -56,7 +68,7 @@ class GraphInputs(NamedTuple):
             self.feats.to(device),
             tuple(t.to(device) for t in self.neighbors),
             tuple(t.to(device) for t in self.members),
-            self.graph_batch.to(device),
+            tuple(t.to(device) for t in self.batches),
             self.graph_members.to(device),
         )
 
@@ -144,7 +156,7 @@ class UD2ENet(nn.Module):
         self.variant = _validate_variant(config.variant)
         c, d = config.channels[-1], config.global_dim
         self.mesh_encoder = MeshEncoder(config.in_channels, config.channels)
-        # One Linear + BN + ReLU (c -> d) before the max: X is already deep; see count_parameters in the tests.
+        # One Linear + LayerNorm + ReLU (c -> d) before the max: X is already deep; see count_parameters in the tests.
         self.global_encoder = GlobalEncoder(c, (), d)
         if self.variant == "full":
             self.ei_ae: ExtrinsicIntrinsicAutoencoder | None = ExtrinsicIntrinsicAutoencoder(
@@ -185,10 +197,12 @@ class UD2ENet(nn.Module):
             if cluster.shape != (sizes[l],):
                 raise ValueError(f"clusters[{l}] must be ({sizes[l]},), got {tuple(cluster.shape)}")
             members.append(member_table(cluster, sizes[l + 1]))
-        graph = levels[-1]
-        graph_batch = graph.batch if graph.batch is not None else graph.verts.new_zeros(sizes[-1], dtype=torch.long)
-        graph_members = member_table(graph_batch, hierarchy.num_graphs)
-        return GraphInputs(feats.to(dtype), neighbors, tuple(members), graph_batch, graph_members)
+        batches = tuple(
+            level.batch if level.batch is not None else level.verts.new_zeros(n, dtype=torch.long)
+            for level, n in zip(levels, sizes)
+        )
+        graph_members = member_table(batches[-1], hierarchy.num_graphs)
+        return GraphInputs(feats.to(dtype), neighbors, tuple(members), batches, graph_members)
 
     def encode(self, inputs: GraphInputs) -> Encoding:
         """E_g then E_p on one side.
@@ -203,8 +217,8 @@ class UD2ENet(nn.Module):
             raise ValueError(
                 f"inputs.feats must have {self.config.in_channels} channels, got {tuple(inputs.feats.shape)}"
             )
-        feats = self.mesh_encoder(inputs.feats, inputs.neighbors, inputs.members)
-        global_feat = self.global_encoder(feats, inputs.graph_members)
+        feats = self.mesh_encoder(inputs.feats, inputs.neighbors, inputs.members, inputs.batches)
+        global_feat = self.global_encoder(feats, inputs.graph_members, inputs.graph_batch)
         return Encoding(feats, global_feat, inputs.graph_batch, inputs.neighbors[-1])
 
     def canonical(self, enc: Encoding) -> Float[Tensor, "N E"]:
@@ -254,7 +268,7 @@ class UD2ENet(nn.Module):
             canonical = self.canonical(src_enc) if src_canonical is None else src_canonical
             synth = self.ei_ae.decode(canonical, tgt_global, src_enc.batch)
             embedding = torch.cat([src_enc.feats, synth], dim=1)
-        rot, trans = self.decoder(embedding, src_enc.neighbors)
+        rot, trans = self.decoder(embedding, src_enc.neighbors, src_enc.batch)
         return DecodeOutput(NodeTransforms(rot, trans), canonical, synth)
 
     def forward(self, src_inputs: GraphInputs, tgt_inputs: GraphInputs, *, both_directions: bool = True) -> ModelOutput:
