@@ -1,16 +1,22 @@
 """Typed, immutable configuration: model shape, loss weights, training schedule.
 
-Every run writes its `RunConfig` as JSON beside its checkpoints; `load_config` reads a preset name or such a
-file back. Presets: `paper` (the paper's sizes, about 3.26M parameters) and `cpu` (sized to learn on 2 cores).
+Every run writes its `RunConfig` as JSON beside its checkpoints (`RUN_DIR/config.json`, and inside
+`checkpoint.pt`); `load_config` reads a preset name or such a file back, a partial file overriding a preset.
+Presets: `paper` (the paper's sizes, 3.27M parameters) and `cpu` (0.34M, sized to learn on 2 cores).
+Values are checked on construction, so a wrong option fails when the file is read, not hours into a run.
+
+Shapes: none (plain values).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 Variant = Literal["full", "ge"]
 Assignment = Literal["trace", "knn"]
@@ -32,7 +38,7 @@ class ModelConfig:
         variant: "full" (EI-AE) or "ge" (global embedding baseline: X_s concatenated with h_t).
     """
 
-    channels: tuple[int, int, int, int] = (64, 128, 256, 512)
+    channels: tuple[int, ...] = (64, 128, 256, 512)
     global_dim: int = 1024
     canonical_dim: int = 10
     intrinsic_hidden: int = 256
@@ -41,6 +47,16 @@ class ModelConfig:
     head_hidden: int = 128
     in_channels: int = 3
     variant: Variant = "full"
+
+    def __post_init__(self) -> None:
+        if self.variant not in get_args(Variant):
+            raise ValueError(f"ModelConfig.variant must be one of {get_args(Variant)}, got {self.variant!r}")
+        widths = {"channels": self.channels, "extrinsic_hidden": self.extrinsic_hidden}
+        for name, values in widths.items():
+            if len(values) == 0 or any(int(v) < 1 for v in values):
+                raise ValueError(f"ModelConfig.{name} must be positive widths, got {values!r}")
+        _check_positive(self, "global_dim", "canonical_dim", "intrinsic_hidden", "decoder_channels",
+                        "head_hidden", "in_channels")
 
 
 @dataclass(frozen=True)
@@ -55,6 +71,12 @@ class LossWeights:
     mmd: float = 0.008
     mmd_beta: float = 0.01
 
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"LossWeights.{f.name} must be a finite number >= 0, got {value!r}")
+
 
 @dataclass(frozen=True)
 class GeometryConfig:
@@ -64,6 +86,12 @@ class GeometryConfig:
     levels: int = 4
     assignment: Assignment = "trace"
     knn_anchors: int = 7
+
+    def __post_init__(self) -> None:
+        if self.assignment not in get_args(Assignment):
+            choices = get_args(Assignment)
+            raise ValueError(f"GeometryConfig.assignment must be one of {choices}, got {self.assignment!r}")
+        _check_positive(self, "decimate_to", "levels", "knn_anchors")
 
 
 @dataclass(frozen=True)
@@ -77,8 +105,12 @@ class TrainConfig:
         cycle_patience: evaluations without improvement of the cycle term before it is switched off.
         cycle_min_steps: the cycle phase lasts at least this many steps.
         cycle_max_fraction: the cycle phase ends at the latest after this fraction of `steps`.
-        val_every: steps between validation runs; checkpoint_every likewise for checkpoints.
-        workers: data-loader worker processes.
+        val_every: steps between validation runs (and phase decisions).
+        val_pairs: fixed validation pairs.
+        checkpoint_every: steps between checkpoints (one is also written at the last step).
+        log_every: steps averaged into one row of `log.csv` and TensorBoard.
+        workers: data-loader worker processes (0: load in the training process).
+        seed: seeds the initial weights and the pair stream.
     """
 
     steps: int = 20000
@@ -94,17 +126,54 @@ class TrainConfig:
     workers: int = 1
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        _check_positive(self, "steps", "pairs_per_step", "cycle_patience", "val_every", "val_pairs",
+                        "checkpoint_every", "log_every")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr!r}")
+        if not 0.0 <= self.cycle_max_fraction <= 1.0:
+            raise ValueError(f"TrainConfig.cycle_max_fraction must be in [0, 1], got {self.cycle_max_fraction!r}")
+        if self.cycle_min_steps < 0 or self.workers < 0:
+            raise ValueError(
+                f"TrainConfig.cycle_min_steps and workers must be >= 0, got {self.cycle_min_steps}, {self.workers}"
+            )
+
 
 @dataclass(frozen=True)
 class RunConfig:
+    """Everything a training run depends on; saved beside its checkpoints.
+
+    Attributes:
+        name: the preset it started from (a partial config file overrides that preset).
+        model, geometry, losses, train: the sections.
+    """
+
     name: str = "paper"
     model: ModelConfig = field(default_factory=ModelConfig)
     geometry: GeometryConfig = field(default_factory=GeometryConfig)
     losses: LossWeights = field(default_factory=LossWeights)
     train: TrainConfig = field(default_factory=TrainConfig)
 
+    def __post_init__(self) -> None:
+        if len(self.model.channels) != self.geometry.levels:
+            raise ValueError(
+                f"model.channels has {len(self.model.channels)} levels but geometry.levels is {self.geometry.levels}"
+            )
+
     def replace(self, **sections: Any) -> "RunConfig":
+        """A copy with whole sections replaced (`config.replace(losses=LossWeights(...))`)."""
         return dataclasses.replace(self, **sections)
+
+    def with_train(self, **changes: Any) -> "RunConfig":
+        """A copy with some `TrainConfig` fields changed (`config.with_train(steps=100)`)."""
+        return dataclasses.replace(self, train=dataclasses.replace(self.train, **changes))
+
+
+def _check_positive(section: Any, *names: str) -> None:
+    for name in names:
+        value = getattr(section, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{type(section).__name__}.{name} must be an integer >= 1, got {value!r}")
 
 
 PRESETS: dict[str, RunConfig] = {
@@ -119,32 +188,107 @@ PRESETS: dict[str, RunConfig] = {
             decoder_channels=64,
             head_hidden=64,
         ),
-        train=TrainConfig(steps=6000, cycle_min_steps=300, val_every=250, checkpoint_every=100),
+        # About 45 minutes on 2 cores. The paper switches the cycle term off "when it stops decreasing"
+        # after 10% of its 4.6M pairs; 12k pairs are 0.3% of that budget, so here only the patience rule
+        # ends the cycle phase (no forced switch at a fixed fraction).
+        train=TrainConfig(
+            steps=12000, cycle_min_steps=2000, cycle_max_fraction=1.0, cycle_patience=6,
+            val_every=500, val_pairs=12, checkpoint_every=250,
+        ),
     ),
 }
 
 
-def _from_dict(cls: type, data: dict[str, Any]) -> Any:
+_SECTIONS: dict[str, type] = {
+    "model": ModelConfig,
+    "geometry": GeometryConfig,
+    "losses": LossWeights,
+    "train": TrainConfig,
+}
+
+
+def _convert(owner: str, key: str, hint: Any, value: Any) -> Any:
+    """Check one JSON value against its field type; lists become tuples. ValueError names the option."""
+    where = f"{owner}.{key}"
+    origin = get_origin(hint)
+    if origin is Literal:
+        if value not in get_args(hint):
+            raise ValueError(f"{where} must be one of {get_args(hint)}, got {value!r}")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{where} must be a list, got {value!r}")
+        args = get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            args = (args[0],) * len(value)
+        if len(args) != len(value):
+            raise ValueError(f"{where} must hold {len(args)} values, got {len(value)}")
+        return tuple(_convert(owner, key, a, v) for a, v in zip(args, value))
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where} must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where} must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{where} must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where} must be a string, got {value!r}")
+        return value
+    return value
+
+
+def _from_dict(cls: type, data: Any) -> Any:
+    """Build a config dataclass from plain (JSON) data, refusing unknown keys and wrong types."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__} must be a JSON object, got {data!r}")
+    hints = get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
     kwargs = {}
-    fields = {f.name: f for f in dataclasses.fields(cls)}
     for key, value in data.items():
-        if key not in fields:
-            raise ValueError(f"unknown {cls.__name__} option {key!r}")
-        sub = {"model": ModelConfig, "geometry": GeometryConfig, "losses": LossWeights, "train": TrainConfig}
-        if cls is RunConfig and key in sub:
-            value = _from_dict(sub[key], value)
-        elif isinstance(value, list):
-            value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
-        kwargs[key] = value
+        if key not in names:
+            raise ValueError(f"unknown {cls.__name__} option {key!r} (known: {', '.join(sorted(names))})")
+        if cls is RunConfig and key in _SECTIONS:
+            kwargs[key] = _from_dict(_SECTIONS[key], value)
+        else:
+            kwargs[key] = _convert(cls.__name__, key, hints[key], value)
     return cls(**kwargs)
 
 
 def config_to_dict(config: RunConfig) -> dict[str, Any]:
+    """Plain nested dict of a RunConfig (tuples stay tuples; JSON turns them into lists)."""
     return dataclasses.asdict(config)
 
 
+def config_from_dict(data: dict[str, Any]) -> RunConfig:
+    """Inverse of `config_to_dict` (missing keys take the defaults).
+
+    Raises:
+        ValueError: an unknown key, a value of the wrong type, or an invalid combination.
+    """
+    return _from_dict(RunConfig, data)
+
+
 def load_config(name_or_path: str | Path) -> RunConfig:
-    """A preset by name, or a JSON file written by `save_config` (missing keys take the defaults)."""
+    """A preset by name, or a JSON file such as the `config.json` of a run.
+
+    A file may hold only some keys: they override the preset named by its "name" key (default "paper"),
+    section by section, so `{"name": "cpu", "train": {"steps": 100}}` is the cpu preset with 100 steps.
+
+    Args:
+        name_or_path: a preset name (`PRESETS`) or a path to a JSON file.
+
+    Returns:
+        The configuration.
+
+    Raises:
+        ValueError: neither a preset nor a readable JSON object, an unknown key, or a wrongly typed value.
+    """
     if str(name_or_path) in PRESETS:
         return PRESETS[str(name_or_path)]
     path = Path(name_or_path)
@@ -152,22 +296,32 @@ def load_config(name_or_path: str | Path) -> RunConfig:
         raise ValueError(f"config {str(name_or_path)!r} is neither a preset ({', '.join(PRESETS)}) nor a file")
     try:
         data = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise ValueError(f"config file {path} is not valid JSON: {err}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"config file {path} must hold a JSON object")
-    base = PRESETS.get(data.get("name", ""), RunConfig())
+        raise ValueError(f"config file {path} must hold a JSON object, got {type(data).__name__}")
+    base_name = data.get("name", "paper")
+    base = PRESETS.get(base_name, PRESETS["paper"])
     merged = config_to_dict(base)
     for key, value in data.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+        if key in _SECTIONS and isinstance(value, dict):
             merged[key].update(value)
         else:
             merged[key] = value
-    return _from_dict(RunConfig, merged)
+    try:
+        return config_from_dict(merged)
+    except ValueError as err:
+        raise ValueError(f"config file {path}: {err}") from None
 
 
 def save_config(config: RunConfig, path: str | Path) -> None:
+    """Write `config` as JSON, atomically (a temporary file renamed over `path`).
+
+    Args:
+        config: the configuration.
+        path: destination, conventionally `RUN_DIR/config.json`.
+    """
     path = Path(path)
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(config_to_dict(config), indent=2) + "\n")
-    tmp.replace(path)
+    os.replace(tmp, path)

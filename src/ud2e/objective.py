@@ -4,6 +4,10 @@ The Siamese network predicts source->target and target->source node transforms i
 term is computed for both directions and averaged. L_align is Chamfer + cycle consistency in the first
 phase and Chamfer alone afterwards; L_smooth is edge + Laplacian + ARAP; L_feat is the bounded MMD between
 the real and the synthesized node features. Every term is returned by name, weighted total in "total".
+A term whose weight is 0 is not computed and reads 0 (the cycle term also in phase "chamfer", MMD for the GE
+variant, which synthesizes no features).
+
+Shapes: packed source and target batches (see ud2e.prepare); every term is a scalar.
 """
 
 from __future__ import annotations
@@ -26,6 +30,12 @@ from ud2e.prepare import PreparedBatch
 
 Phase = Literal["cycle", "chamfer"]
 TERMS = ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd")
+
+
+def _validate_phase(phase: str) -> Phase:
+    if phase not in ("cycle", "chamfer"):
+        raise ValueError(f"phase must be 'cycle' or 'chamfer', got {phase!r}")
+    return phase  # type: ignore[return-value]
 
 
 def deform(mesh: PreparedBatch, transforms) -> Tensor:
@@ -91,7 +101,7 @@ def compute_objective(
     tgt: PreparedBatch,
     weights: LossWeights,
     *,
-    phase: Phase = "cycle",
+    phase: str = "cycle",
 ) -> dict[str, Tensor]:
     """All loss terms of one batch of pairs, averaged over both directions, and their weighted total.
 
@@ -105,8 +115,7 @@ def compute_objective(
     Returns:
         {"chamfer", "cycle", "edge", "laplacian", "arap", "mmd", "total"}: scalar tensors.
     """
-    if phase not in ("cycle", "chamfer"):
-        raise ValueError(f"phase must be 'cycle' or 'chamfer', got {phase!r}")
+    phase = _validate_phase(phase)
     st = _direction_terms(
         src, tgt, output.transforms_st, output.transforms_ts, output.feats_t, output.synth_t,
         weights, phase,

@@ -11,7 +11,7 @@ Shapes: a batch of B meshes is packed: `verts (V, 3)`, `batch (V,)`, graph nodes
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch

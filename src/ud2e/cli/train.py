@@ -1,4 +1,11 @@
-"""`ud2e train`: unsupervised training (also under `torchrun` for DistributedDataParallel)."""
+"""`ud2e train`: unsupervised training (also under `torchrun` for DistributedDataParallel).
+
+    ud2e train --config NAME_OR_FILE --data SPEC --out RUN_DIR [--steps N] [--resume]
+
+Prints the model's parameter count at the start, draws a progress bar with the loss terms, and writes the
+run directory described in ud2e.train. `--resume` continues RUN_DIR exactly where its checkpoint left off,
+with the run's own configuration (only `--steps` and `--workers` may change).
+"""
 
 from __future__ import annotations
 
@@ -9,17 +16,17 @@ from ud2e.cli.common import UsageError, pick_device, set_threads, summary_line
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train UD2E-Net without correspondence supervision")
-    p.add_argument("--config", default="cpu", help="preset (paper, cpu) or a JSON config file")
+    p.add_argument("--config", default=None, help="preset (paper, cpu) or a JSON config file (default cpu)")
     p.add_argument("--data", required=True, help="dataset spec: a synth dir, faust:ROOT, faust_r:ROOT, ...")
     p.add_argument("--val-data", default=None, help="validation dataset spec (default: hold out the last tenth)")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--steps", type=int, default=None)
+    p.add_argument("--steps", type=int, default=None, help="total optimizer steps (overrides the config)")
     p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     p.add_argument("--workers", type=int, default=None, help="data-loader workers")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch threads of the trainer")
     p.add_argument("--device", default="auto")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no parameter count")
     return p
 
 
@@ -42,21 +49,20 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     if args.steps is not None and args.steps < 1:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
-    config = load_config(args.config)
-    overrides = {}
-    if args.workers is not None:
-        overrides["workers"] = args.workers
+    if args.workers is not None and args.workers < 0:
+        raise UsageError(f"--workers must be >= 0, got {args.workers}")
+    if args.resume and (args.config is not None or args.seed is not None):
+        raise UsageError("--resume continues the run with its own config; drop --config and --seed")
+    config = load_config(args.config or "cpu")
     if args.seed is not None:
-        overrides["seed"] = args.seed
-    if overrides:
-        config = config.replace(train=type(config.train)(**{**config.train.__dict__, **overrides}))
+        config = config.with_train(seed=args.seed)
     dataset = open_dataset(args.data)
     val_dataset = open_dataset(args.val_data) if args.val_data else None
     if val_dataset is None and len(dataset) >= 8:
         dataset, val_dataset = _holdout(dataset)
     result = train(
-        config, dataset, args.out, val_dataset=val_dataset, steps=args.steps, resume=args.resume,
-        device=pick_device(args.device), progress=not args.quiet,
+        config, dataset, args.out, val_dataset=val_dataset, steps=args.steps, workers=args.workers,
+        resume=args.resume, device=pick_device(args.device), progress=not args.quiet,
     )
     print(summary_line(result))
     return 0

@@ -9,6 +9,8 @@ Shapes: each item is (source, target) `PreparedBatch` of one mesh each.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -39,6 +41,8 @@ class PairStream(Dataset):
         rank, world_size: distributed training takes one shard of the shapes per rank.
         indices: the shape indices to train on (the validation split left out), default all.
         network_prepare: `UD2ENet.prepare`, run here so workers build the network's tables.
+        length: nominal number of pairs (the loader's sampler picks which pair numbers are read).
+        cache_meshes: decimated training meshes kept per process (decimating on every read is slow).
     """
 
     def __init__(
@@ -52,6 +56,7 @@ class PairStream(Dataset):
         indices: np.ndarray | None = None,
         network_prepare=None,
         length: int = 1 << 40,
+        cache_meshes: int = 64,
     ) -> None:
         all_indices = np.arange(len(dataset)) if indices is None else np.asarray(indices)
         shard = all_indices[rank::world_size] if len(all_indices) >= 2 * world_size else all_indices
@@ -64,7 +69,9 @@ class PairStream(Dataset):
         self.shard = shard
         self.network_prepare = network_prepare
         self.length = length
-        self.scale = float(getattr(dataset, "scale_to_metres", 1.0))
+        self.scale = float(getattr(dataset, "scale_to_metres", 1.0) or 1.0)
+        self.cache_meshes = cache_meshes
+        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     def __len__(self) -> int:
         return self.length
@@ -75,12 +82,24 @@ class PairStream(Dataset):
         a, b = rng.choice(len(self.shard), size=2, replace=False)
         return int(self.shard[a]), int(self.shard[b])
 
+    def mesh(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The training mesh of dataset shape `index` (cached; a pure function of the shape)."""
+        if index in self._cache:
+            self._cache.move_to_end(index)
+            return self._cache[index]
+        mesh = training_mesh(self.dataset[index], self.geometry, self.scale)
+        if self.cache_meshes > 0:
+            self._cache[index] = mesh
+            if len(self._cache) > self.cache_meshes:
+                self._cache.popitem(last=False)
+        return mesh
+
     def __getitem__(self, i: int) -> tuple[PreparedBatch, PreparedBatch]:
         s, t = self.pair(i)
         gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, self.rank, i, 1]).integers(2**62)))
         out = []
         for index in (s, t):
-            verts, faces = training_mesh(self.dataset[index], self.geometry, self.scale)
+            verts, faces = self.mesh(index)
             out.append(prepare_batch([(verts, faces)], self.geometry, generator=gen, network_prepare=self.network_prepare))
         return out[0], out[1]
 
