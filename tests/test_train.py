@@ -49,6 +49,7 @@ def test_run_directory_contents(straight):
     assert [int(r["step"]) for r in rows] == [2, 4, 6, 8]
     assert all(float(r[name]) >= 0 for r in rows for name in TERMS) and float(rows[0]["chamfer"]) > 0
     assert list((out / "tb").glob("events.out.tfevents.*"))
+    assert (out / "curves.png").stat().st_size > 10_000  # loss terms and validation errors, drawn at the end
     validation = [json.loads(line) for line in (out / "validation.jsonl").read_text().splitlines()]
     assert [v["step"] for v in validation] == [2, 4, 6, 8] and all("c_de" in v for v in validation)
     assert json.loads((out / "config.json").read_text())["train"]["steps"] == 8

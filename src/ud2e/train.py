@@ -380,11 +380,15 @@ def train(
         if tb is not None:
             tb.close()
     if world > 1:
-        # DDP keeps parameters equal; BatchNorm running statistics are only synchronized at the start of
-        # each forward, so the last forward leaves every rank with its own. Rank 0's are the checkpoint's.
+        # DDP keeps parameters equal; buffers (none in the shipped model) are only synchronized at the
+        # start of each forward, so the last forward leaves every rank with its own. Rank 0's are kept.
         for buffer in model.buffers():
             dist.broadcast(buffer, src=0)
         dist.barrier()
+    if rank == 0:
+        from ud2e.viz.curves import plot_training_curves
+
+        plot_training_curves(out)  # out/curves.png: the loss terms and the validation errors
     if on_finish is not None:
         on_finish(model)
     if created_group:

@@ -68,3 +68,64 @@ def plot_pck(
     plt.close(fig)
     os.replace(tmp, path)
     return path
+
+
+def plot_training_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
+    """Learning curves of a run directory: every logged loss term, and the validation errors.
+
+    Reads `log.csv` (written by `ud2e train`) and, if present, `validation.jsonl`; writes `curves.png` in the
+    run directory (or `path`) atomically.
+
+    Returns:
+        The written path.
+    """
+    import csv
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = Path(run_dir)
+    log = run / "log.csv"
+    if not log.is_file():
+        raise ValueError(f"{run} holds no log.csv (not a ud2e training run?)")
+    with log.open() as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{log} has no rows yet")
+    val = []
+    if (run / "validation.jsonl").is_file():
+        val = [json.loads(line) for line in (run / "validation.jsonl").read_text().splitlines() if line.strip()]
+    steps = np.array([int(r["step"]) for r in rows])
+    fig, axes = plt.subplots(1, 2 if val else 1, figsize=(11 if val else 6, 4), squeeze=False)
+    ax = axes[0, 0]
+    for name in ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd", "total"):
+        values = np.array([float(r[name]) for r in rows])
+        if np.any(values > 0):
+            window = max(1, len(values) // 50)
+            smooth = np.convolve(values, np.ones(window) / window, mode="valid")
+            ax.plot(steps[window - 1:], smooth, label=name, lw=1.8 if name in ("chamfer", "total") else 1.0)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_title("training terms (unweighted; running mean)", fontsize=10)
+    ax.legend(fontsize=7, ncol=2)
+    if val:
+        ax = axes[0, 1]
+        vs = [v["step"] for v in val]
+        for key, label, style in (("c_de", "C_De (network)", "-o"), ("c_pr", "C_Pr (network)", "-s"),
+                                  ("identity_c_de", "C_De (identity)", "--")):
+            if key in val[0]:
+                ax.plot(vs, [100 * v[key] for v in val], style, ms=3, label=label)
+        ax.set_xlabel("step")
+        ax.set_ylabel("cm")
+        ax.set_title("validation, full resolution", fontsize=10)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(path) if path is not None else run / "curves.png"
+    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, out)
+    return out
