@@ -163,14 +163,18 @@ def test_tracker_switches_after_patience_checks_without_improvement():
     assert phases == ["cycle", "cycle", "cycle", "cycle", "chamfer"]
 
 
-def test_tracker_waits_for_the_minimum_steps():
-    _, phases = run_tracker([1.0, 1.0, 1.0, 1.0])
-    assert phases == ["cycle", "cycle", "chamfer", "chamfer"]  # bad at 200 already, but min is 300
+def test_tracker_ignores_checks_before_the_minimum_steps():
+    """From the identity the cycle term rises from 0 first; only checks from cycle_min_steps on count."""
+    schedule = TrainConfig(steps=1000, cycle_patience=2, cycle_min_steps=300, cycle_max_fraction=1.0)
+    tracker, phases = run_tracker([0.0, 0.5, 1.0, 0.9, 0.8], schedule)
+    assert phases == ["cycle"] * 5 and tracker.best == 0.8
+    _, phases = run_tracker([0.0, 0.5, 1.0, 1.0, 1.0], schedule)
+    assert phases == ["cycle"] * 4 + ["chamfer"]
 
 
 def test_tracker_counts_tiny_improvements_as_none():
-    tracker, phases = run_tracker([1.0, 0.999, 0.998, 0.997])
-    assert phases[-1] == "chamfer" and tracker.best == 1.0
+    tracker, phases = run_tracker([1.0, 0.999, 0.998, 0.997, 0.996])
+    assert phases[-1] == "chamfer" and tracker.best == 0.998
 
 
 def test_tracker_ends_the_cycle_phase_at_the_maximum_fraction():
@@ -179,8 +183,8 @@ def test_tracker_ends_the_cycle_phase_at_the_maximum_fraction():
 
 
 def test_tracker_never_returns_to_cycle_and_counts_non_finite_as_bad():
-    tracker, phases = run_tracker([math.inf, math.nan, math.inf, 0.001, 0.0001])
-    assert phases == ["cycle", "cycle", "chamfer", "chamfer", "chamfer"]
+    tracker, phases = run_tracker([math.inf, math.nan, math.inf, math.nan, 0.001])
+    assert phases == ["cycle", "cycle", "cycle", "chamfer", "chamfer"]
     assert tracker.best == math.inf
 
 

@@ -188,11 +188,12 @@ PRESETS: dict[str, RunConfig] = {
             decoder_channels=64,
             head_hidden=64,
         ),
-        # About 45 minutes on 2 cores. The paper switches the cycle term off "when it stops decreasing"
-        # after 10% of its 4.6M pairs; 12k pairs are 0.3% of that budget, so here only the patience rule
-        # ends the cycle phase (no forced switch at a fixed fraction).
+        # About an hour on 2 cores. The paper drops the cycle term once it stops decreasing, after 10% of
+        # 4.6M pairs. 12k pairs are 0.3% of that budget, and measured here Chamfer alone then undoes the
+        # correspondence (validation C_De 31.7 -> 35.3 cm within 500 steps of the switch), so the cpu
+        # preset keeps the cycle term for the whole run (cycle_min_steps = steps).
         train=TrainConfig(
-            steps=12000, cycle_min_steps=2000, cycle_max_fraction=1.0, cycle_patience=6,
+            steps=12000, cycle_min_steps=12000, cycle_max_fraction=1.0, cycle_patience=6,
             val_every=500, val_pairs=12, checkpoint_every=250,
         ),
     ),

@@ -55,7 +55,9 @@ class PhaseTracker:
 
     The cycle phase ends at the first check at or after `cycle_min_steps` where the cycle term has not
     improved by 0.5% on its best value for `cycle_patience` checks in a row, and at the latest at the first
-    check at or after `cycle_max_fraction * steps`. Once "chamfer", it stays so.
+    check at or after `cycle_max_fraction * steps`. Once "chamfer", it stays so. Checks before
+    `cycle_min_steps` are not counted: the network starts at the identity, where the cycle term is 0, so
+    it first rises while the deformations grow, and "stops decreasing" only means something afterwards.
 
     Attributes:
         phase: "cycle" or "chamfer".
@@ -76,6 +78,8 @@ class PhaseTracker:
             train: the schedule (patience, minimum and maximum length of the cycle phase).
         """
         if self.phase != "cycle":
+            return self.phase
+        if step < train.cycle_min_steps:
             return self.phase
         if math.isfinite(cycle_value) and cycle_value < self.best * 0.995:
             self.best, self.bad_checks = float(cycle_value), 0
