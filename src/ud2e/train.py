@@ -377,6 +377,9 @@ def train(
                 }
                 save_checkpoint(ckpt_path, model, optimizer, step, tracker.state(), config, extra=extra)
     finally:
+        # Shut the loader's workers down here, in this process: a live iterator would otherwise be copied
+        # into the workers of a later train() call in the same process and cleaned up there.
+        batches = None
         if bar is not None:
             bar.close()
         if log_file is not None:
