@@ -49,7 +49,7 @@ def test_rank_zero_alone_writes_the_run(ddp_run):
     root, (rank0, _) = ddp_run
     run = root / "run"
     assert_same_weights(model_weights(run), rank0["weights"])
-    assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "log.csv", "tb",
+    assert sorted(p.name for p in run.iterdir()) == ["checkpoint.pt", "config.json", "curves.png", "log.csv", "tb",
                                                      "validation.jsonl"]
     steps = [line.split(",")[0] for line in (run / "log.csv").read_text().splitlines()[1:]]
     assert steps == ["1", "2", "3", "4", "5", "6"]
