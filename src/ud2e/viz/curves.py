@@ -5,11 +5,12 @@ Shapes: thresholds (T,), each curve (T,) of fractions in [0, 1].
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from ud2e.viz.figure import save_figure
 
 
 def plot_pck(
@@ -62,12 +63,7 @@ def plot_pck(
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_training_curves(run_dir: str | Path, path: str | Path | None = None) -> Path:
@@ -123,9 +119,4 @@ def plot_training_curves(run_dir: str | Path, path: str | Path | None = None) ->
         ax.set_title("validation, full resolution", fontsize=10)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    out = Path(path) if path is not None else run / "curves.png"
-    tmp = out.with_name(f".{out.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, out)
-    return out
+    return save_figure(fig, Path(path) if path is not None else run / "curves.png")

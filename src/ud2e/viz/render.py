@@ -8,11 +8,12 @@ Shapes: verts (V, 3), faces (F, 3), colors (V, 3) in [0, 1].
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ud2e.viz.figure import save_figure
 
 
 @dataclass(frozen=True)
@@ -87,9 +88,4 @@ def render_panels(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path)
