@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ud2e.cli.retrieve import add_common_arguments, network_scale, open_model, read_mesh
+from ud2e.cli.latent_common import add_common_arguments, network_scale, open_model, read_mesh
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
