@@ -194,6 +194,15 @@ def test_cli_truncated_checkpoint(tmp_path, capsys, straight, synth_dir):
     assert "is corrupt or not a torch file" in err
 
 
+def test_resume_accepts_the_run_own_config(straight):
+    """Re-running the training command with --resume appended is fine when the config is the run's own."""
+    from ud2e.cli.train import _check_same_run
+
+    _check_same_run(tiny_config(steps=99, val_every=2), straight[0])  # another length is allowed
+    with pytest.raises(ValueError, match="differs in train.seed"):
+        _check_same_run(tiny_config(steps=8, val_every=2).with_train(seed=5), straight[0])
+
+
 def test_cli_usage_errors(tmp_path, capsys, straight, synth_dir):
     err = one_line_error(capsys, ["train", "--data", str(synth_dir), "--out", str(tmp_path / "x"), "--resume"])
     assert "cannot resume: no checkpoint" in err
@@ -201,7 +210,7 @@ def test_cli_usage_errors(tmp_path, capsys, straight, synth_dir):
     assert "already holds a checkpoint" in err
     err = one_line_error(capsys, ["train", "--data", str(synth_dir), "--out", str(straight[0]), "--resume",
                                   "--config", "cpu"])
-    assert "drop --config" in err
+    assert "was trained with another config (differs in model.channels" in err and "drop --config" in err
     err = one_line_error(capsys, ["train", "--data", str(synth_dir), "--out", str(tmp_path), "--config", "nope"])
     assert "neither a preset" in err
     err = one_line_error(capsys, ["train", "--data", str(synth_dir), "--out", str(tmp_path), "--steps", "0"])

@@ -41,6 +41,28 @@ def _holdout(dataset):
     return subset(dataset, range(0, n - n_val)), subset(dataset, range(n - n_val, n))
 
 
+def _check_same_run(config, out) -> None:
+    """`--resume` continues a run with its own config: a --config/--seed given too must agree with it."""
+    import dataclasses
+    from pathlib import Path
+
+    from ud2e.checkpoint import load_checkpoint
+
+    path = Path(out) / "checkpoint.pt"
+    if not path.is_file():
+        return  # train() says that there is nothing to resume
+    saved = load_checkpoint(path)["config"]
+    same_length = config.with_train(steps=saved.train.steps)
+    if same_length != saved:
+        mine, theirs = dataclasses.asdict(same_length), dataclasses.asdict(saved)
+        diff = [f"{sec}.{k}" for sec in mine if isinstance(mine[sec], dict)
+                for k in mine[sec] if mine[sec][k] != theirs[sec][k]]
+        raise UsageError(
+            f"--resume: {path} was trained with another config (differs in {', '.join(diff) or 'name'}); "
+            "drop --config/--seed to continue it as it was"
+        )
+
+
 def run(args: argparse.Namespace) -> int:
     from ud2e.config import load_config
     from ud2e.data.spec import open_dataset
@@ -51,11 +73,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
     if args.workers is not None and args.workers < 0:
         raise UsageError(f"--workers must be >= 0, got {args.workers}")
-    if args.resume and (args.config is not None or args.seed is not None):
-        raise UsageError("--resume continues the run with its own config; drop --config and --seed")
     config = load_config(args.config or "cpu")
     if args.seed is not None:
         config = config.with_train(seed=args.seed)
+    if args.resume and (args.config is not None or args.seed is not None):
+        _check_same_run(config, args.out)
     dataset = open_dataset(args.data)
     val_dataset = open_dataset(args.val_data) if args.val_data else None
     if val_dataset is None and len(dataset) >= 8:
