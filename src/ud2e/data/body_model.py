@@ -114,9 +114,21 @@ def _anny_setup() -> None:
 
 
 def _build_full() -> torch.nn.Module:
+    import os
+    import sys
+    import time
+
     import anny
 
-    return anny.Anny(topology=TOPOLOGY).to(dtype=torch.float32).eval()
+    cache = Path(os.environ.get("ANNY_CACHE_DIR", Path.home() / ".cache" / "anny"))
+    first = not any(cache.rglob("build_compact_model_data_*.safetensors")) if cache.is_dir() else True
+    if first:  # say why nothing seems to happen: the first build takes about a minute (measured 35-57 s)
+        print(f"building the full body model once (about a minute; cached in {cache}) ...", file=sys.stderr, flush=True)
+    start = time.perf_counter()
+    model = anny.Anny(topology=TOPOLOGY).to(dtype=torch.float32).eval()
+    if first:
+        print(f"body model built in {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
+    return model
 
 
 def _load_small() -> tuple[torch.nn.Module, dict[str, np.ndarray]]:
