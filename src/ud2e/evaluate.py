@@ -32,7 +32,7 @@ from ud2e.data.pairs import faust_pairs, sample_pairs
 from ud2e.data.shape import correspondence_pairs
 from ud2e.deform.assignment import Anchors
 from ud2e.geodesic import METHOD_NOTES, GeodesicSolver, mesh_area
-from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
+from ud2e.inference import PreparedShape, full_resolution_source_anchors, predict_pair, prepare_shape
 from ud2e.metrics import chamfer_error, deformation_error, nearest_target_vertex, projection_error
 from ud2e.nn.model import UD2ENet
 
@@ -168,16 +168,6 @@ def source_anchors(src: PreparedShape, geometry: GeometryConfig) -> Anchors:
     return full_resolution_source_anchors(src)
 
 
-@torch.no_grad()
-def predict_deformed(model: UD2ENet, src: PreparedShape, tgt: PreparedShape, anchors: Anchors) -> np.ndarray:
-    """The full-resolution source deformed onto the target by the network, in the target's frame (V_s, 3)."""
-    model.eval()
-    device = next(model.parameters()).device
-    output = model(src.prepared.inputs.to(device), tgt.prepared.inputs.to(device), both_directions=False)
-    transforms = type(output.transforms_st)(*(t.cpu() for t in output.transforms_st))
-    return deform_full_resolution(src, tgt.center, transforms, anchors).numpy().astype(np.float64)
-
-
 def identity_deformed(src: PreparedShape, tgt: PreparedShape) -> np.ndarray:
     """The identity baseline: the source unchanged, centred where the network centres it (target's frame)."""
     return src.verts - src.center + tgt.center
@@ -264,7 +254,7 @@ def evaluate_model(
         if a["anchors"] is None:
             a["anchors"] = source_anchors(a["prepared"], config.geometry)
         t1 = time.perf_counter()
-        deformed = {"model": predict_deformed(model, a["prepared"], b["prepared"], a["anchors"]),
+        deformed = {"model": predict_pair(model, a["prepared"], b["prepared"], a["anchors"])[0],
                     "identity": identity_deformed(a["prepared"], b["prepared"])}
         t2 = time.perf_counter()
         entry = _entry(b, deformed, gs, gt)
@@ -291,7 +281,7 @@ def evaluate_model(
         if a["anchors"] is None:
             a["anchors"] = source_anchors(a["prepared"], config.geometry)
         t1 = time.perf_counter()
-        deformed = {"model": predict_deformed(model, a["prepared"], b["prepared"], a["anchors"]),
+        deformed = {"model": predict_pair(model, a["prepared"], b["prepared"], a["anchors"])[0],
                     "identity": identity_deformed(a["prepared"], b["prepared"])}
         t2 = time.perf_counter()
         tgt = b["prepared"].verts

@@ -96,12 +96,19 @@ def deform_full_resolution(src: PreparedShape, tgt_center: np.ndarray, transform
 
 
 @torch.no_grad()
-def predict_pair(model, src: PreparedShape, tgt: PreparedShape) -> tuple[np.ndarray, object]:
-    """Run the network once on a pair; return the deformed full-resolution source and the output."""
+def predict_pair(
+    model, src: PreparedShape, tgt: PreparedShape, anchors: Anchors | None = None
+) -> tuple[np.ndarray, object]:
+    """Run the network once on a pair; return the deformed full-resolution source (V, 3) and the output.
+
+    `anchors` (from `full_resolution_source_anchors`) can be passed when the same source is predicted
+    against many targets.
+    """
     model.eval()
     device = next(model.parameters()).device
     output = model(src.prepared.inputs.to(device), tgt.prepared.inputs.to(device), both_directions=False)
-    anchors = full_resolution_source_anchors(src)
+    if anchors is None:
+        anchors = full_resolution_source_anchors(src)
     transforms = type(output.transforms_st)(*(t.to(src.prepared.verts.device) for t in output.transforms_st))
     deformed = deform_full_resolution(src, tgt.center, transforms, anchors)
     return deformed.cpu().numpy().astype(np.float64), output

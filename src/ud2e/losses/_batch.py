@@ -105,3 +105,17 @@ def mesh_slices(batch: Tensor, num_meshes: int) -> list[slice]:
     counts = torch.bincount(batch, minlength=num_meshes).tolist()
     starts = np.concatenate([[0], np.cumsum(counts)]).tolist()
     return [slice(starts[b], starts[b + 1]) for b in range(num_meshes)]
+
+
+def check_deformed_mesh(
+    deformed: Tensor, rest: Tensor, edge_index: Tensor, batch: Tensor | None
+) -> tuple[Tensor, int]:
+    """Checks shared by the mesh regularizers (edge, Laplacian); returns the resolved batch and mesh count."""
+    check_points(deformed, "deformed", "V")
+    check_points(rest, "rest", "V")
+    if rest.shape != deformed.shape:
+        raise ValueError(f"rest must match deformed {tuple(deformed.shape)}, got {tuple(rest.shape)}")
+    check_same_dtype(deformed, rest, "deformed", "rest")
+    batch, num_meshes = resolve_batch(batch, deformed.shape[0], deformed.device, "batch")
+    check_edge_index(edge_index, deformed.shape[0], batch)
+    return batch, num_meshes

@@ -9,13 +9,7 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor
 
-from ud2e.losses._batch import (
-    check_edge_index,
-    check_points,
-    check_same_dtype,
-    mean_per_mesh,
-    resolve_batch,
-)
+from ud2e.losses._batch import check_deformed_mesh, mean_per_mesh
 
 
 def edge_length_loss(
@@ -39,13 +33,7 @@ def edge_length_loss(
     Returns:
         Scalar tensor, differentiable in `deformed` (and `rest`).
     """
-    check_points(deformed, "deformed", "V")
-    check_points(rest, "rest", "V")
-    if rest.shape != deformed.shape:
-        raise ValueError(f"rest must match deformed {tuple(deformed.shape)}, got {tuple(rest.shape)}")
-    check_same_dtype(deformed, rest, "deformed", "rest")
-    batch, num_meshes = resolve_batch(batch, deformed.shape[0], deformed.device, "batch")
-    check_edge_index(edge_index, deformed.shape[0], batch)
+    batch, num_meshes = check_deformed_mesh(deformed, rest, edge_index, batch)
     src, dst = edge_index[0].long(), edge_index[1].long()
     length = torch.linalg.vector_norm(deformed[dst] - deformed[src], dim=1)
     rest_length = torch.linalg.vector_norm(rest[dst] - rest[src], dim=1)

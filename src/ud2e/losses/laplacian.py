@@ -14,9 +14,9 @@ from jaxtyping import Float, Int
 from torch import Tensor
 
 from ud2e.losses._batch import (
+    check_deformed_mesh,
     check_edge_index,
     check_points,
-    check_same_dtype,
     mean_per_mesh,
     resolve_batch,
 )
@@ -71,13 +71,7 @@ def laplacian_loss(
     Returns:
         Scalar tensor, differentiable in `deformed` (and `rest`).
     """
-    check_points(deformed, "deformed", "V")
-    check_points(rest, "rest", "V")
-    if rest.shape != deformed.shape:
-        raise ValueError(f"rest must match deformed {tuple(deformed.shape)}, got {tuple(rest.shape)}")
-    check_same_dtype(deformed, rest, "deformed", "rest")
-    batch, num_meshes = resolve_batch(batch, deformed.shape[0], deformed.device, "batch")
-    check_edge_index(edge_index, deformed.shape[0], batch)
+    batch, num_meshes = check_deformed_mesh(deformed, rest, edge_index, batch)
     # delta' - delta = L(deformed) - L(rest) = L(deformed - rest): the operator is linear.
     change = _laplacian(deformed - rest, edge_index[0].long(), edge_index[1].long())
     return mean_per_mesh(change.square().sum(dim=1), batch, num_meshes, "vertices")
