@@ -1,6 +1,7 @@
 """The trainer: exact resume (in process and after SIGKILL), run-directory outputs, CLI errors."""
 
 import csv
+import dataclasses
 import json
 import os
 import signal
@@ -12,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.synthetic_pairs import ShapeList, assert_same_weights, body_dataset, model_weights, tiny_config
+from tests.synthetic_pairs import TINY_MODEL, ShapeList, assert_same_weights, body_dataset, model_weights, tiny_config
 from ud2e.checkpoint import load_checkpoint
 from ud2e.cli import main
 from ud2e.config import save_config
@@ -97,6 +98,29 @@ def test_resume_with_more_steps_extends_the_run(tmp_path, data):
     assert summary["step"] == 6 and load_checkpoint(tmp_path / "checkpoint.pt")["config"].train.steps == 6
     with pytest.raises(ValueError, match="past the requested 3 steps"):
         train(tiny_config(), data, tmp_path, resume=True, steps=3, progress=False)
+
+
+def test_init_starts_a_fresh_run_from_given_weights(tmp_path, straight, data):
+    start = model_weights(straight[0])
+    lr = 1e-4
+    summary = train(tiny_config(steps=1, lr=lr), data, tmp_path / "init", init=straight[0] / "checkpoint.pt",
+                    progress=False)
+    after = model_weights(tmp_path / "init")
+    assert summary["step"] == 1 and load_checkpoint(tmp_path / "init" / "checkpoint.pt")["step"] == 1
+    # Adam's first step moves every parameter by at most lr, so the run began at the given weights
+    moved = max(float((after[k] - start[k]).abs().max()) for k in start if start[k].is_floating_point())
+    assert 0 < moved <= lr * 1.001
+
+
+def test_init_refusals(tmp_path, straight, data):
+    ckpt = straight[0] / "checkpoint.pt"
+    with pytest.raises(ValueError, match="cannot be combined with resume"):
+        train(tiny_config(), data, straight[0], resume=True, init=ckpt, progress=False)
+    with pytest.raises(ValueError, match="does not exist"):
+        train(tiny_config(), data, tmp_path / "a", init=tmp_path / "missing.pt", progress=False)
+    other = dataclasses.replace(TINY_MODEL, global_dim=24)
+    with pytest.raises(ValueError, match="another model configuration .*global_dim"):
+        train(tiny_config(model=other), data, tmp_path / "b", init=ckpt, progress=False)
 
 
 def test_refuses_to_overwrite_or_resume_nothing(tmp_path, straight, data):

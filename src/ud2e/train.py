@@ -21,6 +21,7 @@ Shapes: each step reads one (source, target) pair of `PreparedBatch` per `pairs_
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -34,6 +35,7 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+from torch import Tensor
 from torch.utils.data import DataLoader
 
 from ud2e.checkpoint import capture_rng, load_checkpoint, remove_stale_temporaries, restore_rng, save_checkpoint
@@ -195,6 +197,19 @@ def _resolve_config(config: RunConfig, state: dict | None, steps: int | None, wo
     return config
 
 
+def _init_weights(path: Path, config: RunConfig) -> dict[str, Tensor]:
+    """The model weights of a checkpoint to start a fresh run from; its model config must be `config.model`."""
+    if not path.is_file():
+        raise ValueError(f"init checkpoint {path} does not exist")
+    payload = load_checkpoint(path)
+    theirs = payload["config"].model
+    if theirs != config.model:
+        mine, other = dataclasses.asdict(config.model), dataclasses.asdict(theirs)
+        diff = ", ".join(k for k in mine if mine[k] != other[k])
+        raise ValueError(f"init checkpoint {path} has another model configuration (differs in {diff})")
+    return payload["model"]
+
+
 def train(
     config: RunConfig,
     dataset,
@@ -205,6 +220,7 @@ def train(
     until: int | None = None,
     workers: int | None = None,
     resume: bool = False,
+    init: str | Path | None = None,
     device: torch.device | None = None,
     progress: bool = True,
     on_finish: Callable[[UD2ENet], None] | None = None,
@@ -224,6 +240,9 @@ def train(
             `steps` long; a later `resume=True` call continues it exactly). None: run to the end.
         workers: overrides `config.train.workers` (it does not change the result).
         resume: continue from `out_dir/checkpoint.pt`.
+        init: a fresh run starts from this checkpoint's weights (its optimizer state and step are not taken;
+            its model configuration must equal `config.model`). Fine-tuning, or continuing a finished run
+            under another schedule.
         device: where to train (default CUDA if available); under torchrun a CUDA device becomes the rank's
             `cuda:LOCAL_RANK`.
         progress: show a progress bar and print the parameter count (rank 0).
@@ -244,6 +263,9 @@ def train(
         state = load_checkpoint(ckpt_path)
     elif ckpt_path.exists():
         raise ValueError(f"{out} already holds a checkpoint; resume it or choose another run directory")
+    if init is not None and resume:
+        raise ValueError("init starts a fresh run from given weights; it cannot be combined with resume")
+    init_weights = None if init is None else _init_weights(Path(init), config)
     config = _resolve_config(config, state, steps, workers)
     tc = config.train
     stop = tc.steps if until is None else until
@@ -270,6 +292,8 @@ def train(
         start = state["step"]
         tracker = PhaseTracker.from_state(state["tracker"])
         saved = state.get("progress", {})
+    elif init_weights is not None:
+        model.load_state_dict(init_weights)
     if rank == 0 and progress:
         n = count_parameters(model)
         print(f"ud2e train: {config.name} model, {n:,} parameters ({n / 1e6:.2f}M)", file=sys.stderr, flush=True)

@@ -1,10 +1,11 @@
 """`ud2e train`: unsupervised training (also under `torchrun` for DistributedDataParallel).
 
-    ud2e train --config NAME_OR_FILE --data SPEC --out RUN_DIR [--steps N] [--resume]
+    ud2e train --config NAME_OR_FILE --data SPEC --out RUN_DIR [--steps N] [--resume | --init CKPT]
 
 Prints the model's parameter count at the start, draws a progress bar with the loss terms, and writes the
 run directory described in ud2e.train. `--resume` continues RUN_DIR exactly where its checkpoint left off,
-with the run's own configuration (only `--steps` and `--workers` may change).
+with the run's own configuration (only `--steps` and `--workers` may change). `--init CKPT` starts a new run
+from a checkpoint's weights (the bundled model included), with a fresh optimizer and the given config.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run directory")
     p.add_argument("--steps", type=int, default=None, help="total optimizer steps (overrides the config)")
     p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="start a fresh run from these weights (e.g. the bundled model); same model config")
     p.add_argument("--workers", type=int, default=None, help="data-loader workers")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--threads", type=int, default=None, help="torch threads of the trainer")
@@ -84,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         dataset, val_dataset = _holdout(dataset)
     result = train(
         config, dataset, args.out, val_dataset=val_dataset, steps=args.steps, workers=args.workers,
-        resume=args.resume, device=pick_device(args.device), progress=not args.quiet,
+        resume=args.resume, init=args.init, device=pick_device(args.device), progress=not args.quiet,
     )
     print(summary_line(result))
     return 0
