@@ -4,12 +4,13 @@ Methods (each gives, per source vertex, a target vertex):
 - identity: the source centred on the target, nearest target vertex;
 - rigid ICP: trimesh.registration.icp (from the centred source), nearest target vertex;
 - nricp_sumner: trimesh.registration.nricp_sumner (non-rigid ICP, default steps) from the centred source;
-- ud2e: `ud2e match` with the given checkpoint (the bundled one by default), with and without `--refine`.
+- ud2e: `ud2e match` with the given checkpoint (the bundled one by default): the network alone, then with
+  `--refine N` (node transforms optimized) and with `--adapt N` (a copy of the network fine-tuned on the pair).
 Errors against the ground truth (FAUST registrations share one topology: vertex i <-> vertex i): mean
 Euclidean distance between predicted and true target vertex over all vertices (cm), and mean geodesic error /
 sqrt(area) x100 over a seeded sample of `--geodesic-rows` vertices per pair.
 
-    python benchmarks/faust_matching.py [--pairs 10] [--checkpoint CKPT] [--threads 2] [--refine 100]
+    python benchmarks/faust_matching.py [--pairs 10] [--checkpoint CKPT] [--threads 2] [--refine 100] [--adapt 200]
 
 Needs ../shared/data/faust (research use only; read in place). Pairs: seeded inter-subject pairs.
 """
@@ -61,6 +62,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--refine", type=int, default=100)
+    parser.add_argument("--adapt", type=int, default=200, help="steps of the --adapt row (0: leave it out)")
     parser.add_argument("--skip-nricp", action="store_true")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
     args = parser.parse_args()
@@ -85,8 +87,11 @@ def main() -> None:
         for name, fn in methods.items():
             t0 = time.perf_counter()
             predictions[name] = (fn(src, tgt), time.perf_counter() - t0)
-        for name, options in (("ud2e", MatchOptions(picture=False)),
-                              (f"ud2e --refine {args.refine}", MatchOptions(picture=False, refine_steps=args.refine))):
+        variants = {"ud2e": MatchOptions(picture=False),
+                    f"ud2e --refine {args.refine}": MatchOptions(picture=False, refine_steps=args.refine)}
+        if args.adapt > 0:
+            variants[f"ud2e --adapt {args.adapt}"] = MatchOptions(picture=False, adapt_steps=args.adapt)
+        for name, options in variants.items():
             t0 = time.perf_counter()
             result = matcher.match(data.path(i), data.path(j), options)
             predictions[name] = (result.correspondence, time.perf_counter() - t0)

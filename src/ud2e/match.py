@@ -3,9 +3,10 @@
 Inputs of any resolution and connectivity are validated, brought to human size in metres when they are far
 from it (one factor for the pair, the source's; undone for the outputs), decimated and centred for the
 network (`inference.prepare_shape`); the predicted node transforms move the full-resolution source (section
-4.1). Optional test-time stages (`ud2e.refine`): target-latent optimization (the paper, section 4.4) and
-node-transform refinement. With a template (FAUST scans, section 4.4) the template is deformed onto the source
-and onto the target, and the correspondence is composed through it.
+4.1). Optional test-time stages, in this order: fine-tuning a copy of the network on the pair (`ud2e.adapt`),
+target-latent optimization (the paper, section 4.4) and node-transform refinement (`ud2e.refine`). With a
+template (FAUST scans, section 4.4) the template is deformed onto the source and onto the target, and the
+correspondence is composed through it.
 
 A result folder holds deformed.ply (the source, own vertex order, deformed onto the target, in the target's
 frame and units), correspondence.txt (per source vertex, the nearest target vertex to its deformed position),
@@ -31,6 +32,7 @@ import trimesh
 from jaxtyping import Float, Int
 from scipy.spatial import cKDTree
 
+from ud2e.adapt import adapt_network
 from ud2e.checkpoint import load_checkpoint
 from ud2e.config import RunConfig
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
@@ -64,6 +66,8 @@ class MatchOptions:
 
     Attributes:
         template: watertight mesh to match through (real scans), or None for a direct match.
+        adapt_steps: Adam steps fine-tuning a copy of the network on the pair (`ud2e.adapt`; 0: off).
+        adapt_lr: their learning rate.
         latent_steps: Adam steps on the target's global feature h_t (0: off).
         latent_lr: their learning rate.
         refine_steps: Adam steps on the node transforms (0: off).
@@ -75,6 +79,8 @@ class MatchOptions:
     """
 
     template: Path | None = None
+    adapt_steps: int = 0
+    adapt_lr: float = 1e-3
     latent_steps: int = 0
     latent_lr: float = 1e-2
     refine_steps: int = 0
@@ -242,9 +248,22 @@ class Matcher:
         timings["network"] += time.perf_counter() - clock
 
         clock = time.perf_counter()
+        model = self.model
+        if options.adapt_steps > 0:
+            adapted = adapt_network(self.model, src, tgt, self.config.losses, steps=options.adapt_steps,
+                                    lr=options.adapt_lr)
+            model = adapted.model
+            with torch.no_grad():
+                transforms = model(src.inputs, tgt.inputs, both_directions=False).transforms_st
+            after = self._chamfer(src, tgt, transforms, False)
+            stages["adapt"] = {"chamfer_before": predicted, "chamfer_after": after,
+                               "steps": options.adapt_steps, "lr": options.adapt_lr}
+        timings["adapt"] += time.perf_counter() - clock
+
+        clock = time.perf_counter()
         if options.latent_steps > 0:
             latent = optimize_target_latent(
-                self.model, src.inputs, tgt.inputs, src.verts, src.nodes, src.anchors, tgt.verts,
+                model, src.inputs, tgt.inputs, src.verts, src.nodes, src.anchors, tgt.verts,
                 steps=options.latent_steps, lr=options.latent_lr, partial=options.partial,
             )
             transforms = latent.transforms
@@ -313,7 +332,10 @@ class Matcher:
         """
         options = MatchOptions() if options is None else options
         source, target = Path(source), Path(target)
-        timings = dict.fromkeys(("load", "prepare", "network", "latent", "refine", "deformation"), 0.0)
+        if options.partial and options.adapt_steps > 0:
+            raise ValueError("adapting the network uses the symmetric training objective; it cannot be combined "
+                             "with a partial target (--partial)")
+        timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation"), 0.0)
         clock = time.perf_counter()
         src_mesh, warnings = self._load(source, "source", allow_point_cloud=False)
         tgt_mesh, tgt_warnings = self._load(target, "target", allow_point_cloud=True)

@@ -30,6 +30,7 @@ from ud2e.deform.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
 from ud2e.losses.arap import arap_loss
 from ud2e.losses.chamfer import chamfer_distance
 from ud2e.nn.model import GraphInputs, UD2ENet
+from ud2e.optim import PlainAdam
 
 __all__ = ["LatentResult", "RefineResult", "alignment_chamfer", "optimize_target_latent", "refine_node_transforms"]
 
@@ -86,35 +87,6 @@ def alignment_chamfer(
     if partial:
         return chamfer_distance(target, deformed, one_sided=True)
     return chamfer_distance(deformed, target)
-
-
-class _Adam:
-    """Adam (Kingma & Ba) on a few tensors, updated in place from their `.grad`.
-
-    Written out rather than `torch.optim.Adam` because the first construction of a torch optimizer imports
-    torch._dynamo, about 3 s of every `ud2e match` run on this CPU; the update rule is the same.
-    """
-
-    def __init__(self, params: list[Tensor], lr: float, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
-        self.params, self.lr, self.betas, self.eps, self.t = params, lr, betas, eps, 0
-        self.m = [torch.zeros_like(p) for p in params]
-        self.v = [torch.zeros_like(p) for p in params]
-
-    @torch.no_grad()
-    def step(self) -> None:
-        self.t += 1
-        b1, b2 = self.betas
-        for p, m, v in zip(self.params, self.m, self.v):
-            if p.grad is None:
-                continue
-            m.mul_(b1).add_(p.grad, alpha=1 - b1)
-            v.mul_(b2).addcmul_(p.grad, p.grad, value=1 - b2)
-            denom = (v / (1 - b2**self.t)).sqrt_().add_(self.eps)
-            p.addcdiv_(m, denom, value=-self.lr / (1 - b1**self.t))
-
-    def zero_grad(self) -> None:
-        for p in self.params:
-            p.grad = None
 
 
 def _check_steps(steps: int, lr: float, name: str) -> None:
@@ -177,7 +149,7 @@ def optimize_target_latent(
         if tgt_global.shape[0] != 1 or src_enc.global_feat.shape[0] != 1:
             raise ValueError(f"latent optimization takes one pair, got {src_enc.global_feat.shape[0]} sources")
         latent = tgt_global.detach().clone().requires_grad_(True)
-        optimizer = _Adam([latent], lr=lr)
+        optimizer = PlainAdam([latent], lr=lr)
         history: list[float] = []
         best = (math.inf, latent.detach().clone())
         for step in range(steps + 1):
@@ -243,7 +215,7 @@ def refine_node_transforms(
         )
     d6 = matrix_to_rotation_6d(init.rot.detach().to(verts.dtype)).clone().requires_grad_(True)
     trans = init.trans.detach().to(verts.dtype).clone().requires_grad_(True)
-    optimizer = _Adam([d6, trans], lr=lr)
+    optimizer = PlainAdam([d6, trans], lr=lr)
 
     def evaluate() -> tuple[Tensor, Tensor, Tensor]:
         rot = rotation_6d_to_matrix(d6)

@@ -26,7 +26,7 @@ REPORT_KEYS = {
     "format", "source", "target", "checkpoint", "vertices", "target_is_point_cloud", "units", "chamfer", "stages",
     "stage_chamfer", "options", "timings_s", "warnings",
 }
-STAGE_TIMINGS = {"load", "prepare", "network", "latent", "refine", "deformation", "write", "picture"}
+STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "write", "picture"}
 
 
 @pytest.fixture(scope="module")
@@ -111,6 +111,21 @@ def test_refine_and_latent_stages_are_reported(data, tmp_path, capsys):
     assert report["options"]["refine_steps"] == 60 and not (out / "match.png").exists()
 
 
+def test_adapt_stage_is_reported_before_the_others(data, tmp_path, capsys):
+    root, _, _ = data
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, root / "capsule.ply", root / "capsule_rotated.ply", "-o", out, "--checkpoint",
+                        root / "tiny.pt", "--adapt", "30", "--adapt-lr", "3e-3", "--refine", "5", "--no-picture")
+    assert (code, err) == (0, [])
+    report = json.loads((out / "report.json").read_text())
+    stages = report["stages"]["source->target"]
+    assert list(stages) == ["network", "adapt", "refine"]
+    assert stages["adapt"]["chamfer_before"] == stages["network"]["chamfer_after"]
+    assert stages["adapt"]["chamfer_after"] < stages["adapt"]["chamfer_before"]
+    assert stages["refine"]["chamfer_before"] == pytest.approx(stages["adapt"]["chamfer_after"], rel=1e-5)
+    assert report["options"]["adapt_steps"] == 30 and report["timings_s"]["adapt"] > 0
+
+
 def test_batch_with_relative_paths_keeps_line_order(data, tmp_path, capsys):
     root, _, _ = data
     (tmp_path / "meshes").mkdir()
@@ -160,6 +175,7 @@ def test_batch_continues_past_a_bad_pair(data, tmp_path, capsys):
         ("unbalanced_quote", r"pairs\.txt:1: malformed pairs line"),
         ("missing_template", "--template .*: no such file"),
         ("bad_option", "--refine must be >= 0"),
+        ("adapt_partial", "--adapt .* cannot be combined with --partial"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_and_keeps_earlier_results(data, tmp_path, capsys, monkeypatch, case, message):
@@ -188,6 +204,7 @@ def test_bad_input_exits_2_with_one_line_and_keeps_earlier_results(data, tmp_pat
         "unbalanced_quote": ["--pairs", pairs],
         "missing_template": [*good, "--template", root / "nope.ply"],
         "bad_option": [*good, "--refine", "-3"],
+        "adapt_partial": [*good, "--adapt", "3", "--partial"],
     }[case]
     if case == "missing_checkpoint":
         checkpoint = ["--checkpoint", root / "nope.pt"]

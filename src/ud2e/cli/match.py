@@ -1,6 +1,7 @@
 """`ud2e match`: dense correspondence between two meshes, or between the pairs listed in a file.
 
-    ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--latent-steps N] [--refine N]
+    ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
+               [--latent-steps N] [--refine N]
     ud2e match --pairs PAIRS.txt -o OUT ...
 
 One pair writes its result folder at OUT; a pairs file (one "SOURCE TARGET" per line, paths relative to the
@@ -29,6 +30,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--pairs", default=None, help="file with one 'SOURCE TARGET' per line")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled one)")
     p.add_argument("--template", default=None, help="watertight mesh to match through (real scans)")
+    p.add_argument("--adapt", type=int, default=0, metavar="N",
+                   help="Adam steps fine-tuning a copy of the network on the pair (slow: about 0.25 s each on 2 cores)")
+    p.add_argument("--adapt-lr", type=float, default=1e-3)
     p.add_argument("--latent-steps", type=int, default=0, help="Adam steps on the target's global feature")
     p.add_argument("--latent-lr", type=float, default=1e-2)
     p.add_argument("--refine", type=int, default=0, metavar="N", help="Adam steps on the node transforms")
@@ -78,12 +82,15 @@ def read_pairs(path: str | os.PathLike[str]) -> list[tuple[Path, Path, int]]:
 def _options(args: argparse.Namespace):
     from ud2e.match import MatchOptions
 
-    for name, value in (("--latent-steps", args.latent_steps), ("--refine", args.refine)):
+    for name, value in (("--adapt", args.adapt), ("--latent-steps", args.latent_steps), ("--refine", args.refine)):
         if value < 0:
             raise UsageError(f"{name} must be >= 0, got {value}")
-    for name, value in (("--latent-lr", args.latent_lr), ("--refine-lr", args.refine_lr)):
+    rates = (("--adapt-lr", args.adapt_lr), ("--latent-lr", args.latent_lr), ("--refine-lr", args.refine_lr))
+    for name, value in rates:
         if not value > 0:
             raise UsageError(f"{name} must be > 0, got {value}")
+    if args.partial and args.adapt > 0:
+        raise UsageError("--adapt fine-tunes on the symmetric training objective; it cannot be combined with --partial")
     if args.arap_weight is not None and not args.arap_weight >= 0:
         raise UsageError(f"--arap-weight must be >= 0, got {args.arap_weight}")
     template = None
@@ -92,7 +99,8 @@ def _options(args: argparse.Namespace):
         if not template.is_file():
             raise UsageError(f"--template {template}: no such file")
     return MatchOptions(
-        template=template, latent_steps=args.latent_steps, latent_lr=args.latent_lr, refine_steps=args.refine,
+        template=template, adapt_steps=args.adapt, adapt_lr=args.adapt_lr, latent_steps=args.latent_steps,
+        latent_lr=args.latent_lr, refine_steps=args.refine,
         refine_lr=args.refine_lr, arap_weight=args.arap_weight, partial=args.partial, seed=args.seed,
         picture=not args.no_picture,
     )
