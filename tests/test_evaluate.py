@@ -182,3 +182,17 @@ def test_write_report_files(model, tmp_path):
     assert paths["pck"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     text = metrics_markdown(report)
     assert "| identity |" in text and "| model |" in text and "blob_" in text
+
+
+def test_adapted_method_fits_each_pair_better_than_the_model(model):
+    report = evaluate_model(model, WHOLE, Blobs(), fast(max_pairs=2, max_targets=1, adapt_steps=25, adapt_lr=3e-3),
+                            progress=False)
+    assert set(report["means"]) == {"identity", "model", "adapted"}
+    for pair in report["correspondence"]:  # fine-tuned on the pair itself, it deforms closer to the target
+        assert pair["adapted"]["C_De"] < pair["model"]["C_De"]
+    assert report["reconstruction"][0]["adapted"]["R_Ch"] < report["reconstruction"][0]["model"]["R_Ch"]
+    assert len(report["pck"]["adapted"]) == len(report["pck"]["thresholds"])
+    text = metrics_markdown(report)
+    assert "| adapted |" in text and "adapted C_De" in text
+    with pytest.raises(ValueError, match="adapt_steps must be >= 0"):
+        fast(adapt_steps=-1).validate()

@@ -8,7 +8,9 @@ ground-truth point distance, R_Ch the Chamfer distance. All four in cm (shapes i
 `scale_to_metres`). The shape-matching literature's error: the geodesic distance on the target between the
 predicted and the ground-truth vertex, divided by sqrt(target area), x100; its PCK curve runs over
 thresholds 0..0.1 x sqrt(area). Every number is reported next to the identity baseline: the undeformed
-source, centred on the target as the network's input is, so that a table shows what the network adds.
+source, centred on the target as the network's input is, so that a table shows what the network adds. With
+`adapt_steps` the model fine-tuned on each pair (`ud2e.adapt`, as `ud2e match --adapt`) is a third method,
+"adapted"; its time is counted in the "network" seconds.
 
 Shapes: pairs are lists of (i, j) dataset indices; per-pair errors are floats; PCK curves (T,).
 """
@@ -27,6 +29,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 import torch
 
+from ud2e.adapt import adapt_network
 from ud2e.config import GeometryConfig, RunConfig
 from ud2e.data.pairs import faust_pairs, sample_pairs
 from ud2e.data.shape import correspondence_pairs
@@ -57,6 +60,9 @@ class EvaluationOptions:
         max_targets: deform the template onto a seeded subset of this many shapes (None: every other shape).
         geodesic: "auto" (heat method when potpourri3d imports, else Dijkstra), "heat", "dijkstra" or "none".
         pck_points: number of PCK thresholds in 0..0.1.
+        adapt_steps: also evaluate the model fine-tuned on each pair for this many steps (`ud2e.adapt`, what
+            `ud2e match --adapt` does), as the method "adapted" (0: not evaluated).
+        adapt_lr: the learning rate of that fine-tuning.
     """
 
     pairs: str = "all"
@@ -66,6 +72,8 @@ class EvaluationOptions:
     max_targets: int | None = None
     geodesic: str = "auto"
     pck_points: int = 101
+    adapt_steps: int = 0
+    adapt_lr: float = 1e-3
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad option."""
@@ -79,6 +87,8 @@ class EvaluationOptions:
                 raise ValueError(f"{name} must be >= 1, got {value}")
         if self.pck_points < 2:
             raise ValueError(f"pck_points must be >= 2, got {self.pck_points}")
+        if self.adapt_steps < 0 or not self.adapt_lr > 0:
+            raise ValueError(f"adapt_steps must be >= 0 and adapt_lr > 0, got {self.adapt_steps}, {self.adapt_lr}")
 
 
 def check_ground_truth(dataset: Any) -> None:
@@ -203,6 +213,25 @@ def _geodesic(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: n
     return dict(zip(deformed, errors)), solver.method
 
 
+def methods_of(report_or_options: Any) -> tuple[str, ...]:
+    """The methods a report holds (or options evaluate): identity, model and, with adaptation, adapted."""
+    steps = report_or_options.adapt_steps if isinstance(report_or_options, EvaluationOptions) else (
+        report_or_options["options"].get("adapt_steps", 0))
+    return ("identity", "model", "adapted") if steps else ("identity", "model")
+
+
+def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict, options: EvaluationOptions) -> dict:
+    """Full-resolution deformed source of every method for one (source, target) cache entry pair."""
+    deformed = {"identity": identity_deformed(a["prepared"], b["prepared"]),
+                "model": predict_pair(model, a["prepared"], b["prepared"], a["anchors"])[0]}
+    if options.adapt_steps:
+        device = next(model.parameters()).device
+        src, tgt = a["prepared"].prepared.to(device), b["prepared"].prepared.to(device)
+        adapted = adapt_network(model, src, tgt, config.losses, steps=options.adapt_steps, lr=options.adapt_lr)
+        deformed["adapted"] = predict_pair(adapted.model, a["prepared"], b["prepared"], a["anchors"])[0]
+    return deformed
+
+
 def _finite_mean(values: list[float | None]) -> float | None:
     kept = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(kept)) if kept else None
@@ -237,7 +266,8 @@ def evaluate_model(
         others = sorted(int(j) for j in rng.choice(others, size=options.max_targets, replace=False))
     cache = _ShapeCache(dataset, config.geometry, options.seed)
     thresholds = np.linspace(0.0, PCK_MAX, options.pck_points)
-    pck_sums = {"model": np.zeros_like(thresholds), "identity": np.zeros_like(thresholds)}
+    methods = methods_of(options)
+    pck_sums = {who: np.zeros_like(thresholds) for who in methods}
     geodesic_method = None
     correspondence, reconstruction = [], []
     t_start = time.perf_counter()
@@ -254,8 +284,7 @@ def evaluate_model(
         if a["anchors"] is None:
             a["anchors"] = source_anchors(a["prepared"], config.geometry)
         t1 = time.perf_counter()
-        deformed = {"model": predict_pair(model, a["prepared"], b["prepared"], a["anchors"])[0],
-                    "identity": identity_deformed(a["prepared"], b["prepared"])}
+        deformed = _predict(model, config, a, b, options)
         t2 = time.perf_counter()
         entry = _entry(b, deformed, gs, gt)
         t3 = time.perf_counter()
@@ -281,8 +310,7 @@ def evaluate_model(
         if a["anchors"] is None:
             a["anchors"] = source_anchors(a["prepared"], config.geometry)
         t1 = time.perf_counter()
-        deformed = {"model": predict_pair(model, a["prepared"], b["prepared"], a["anchors"])[0],
-                    "identity": identity_deformed(a["prepared"], b["prepared"])}
+        deformed = _predict(model, config, a, b, options)
         t2 = time.perf_counter()
         tgt = b["prepared"].verts
         entry = {who: {"R_Gt": CM * deformation_error(d, tgt, gs, gt), "R_Ch": CM * chamfer_error(d, tgt)}
@@ -294,7 +322,7 @@ def evaluate_model(
     bar.close()
 
     means = {}
-    for who in ("model", "identity"):
+    for who in methods:
         row = {key: _finite_mean([p[who].get(key) for p in correspondence]) for key in CORRESPONDENCE_KEYS}
         row.update({key: _finite_mean([r[who][key] for r in reconstruction]) for key in RECONSTRUCTION_KEYS})
         means[who] = {key: row[key] for key in (*RECONSTRUCTION_KEYS, *CORRESPONDENCE_KEYS)}
@@ -358,7 +386,7 @@ def _cell(value: float | None, digits: int = 2) -> str:
 
 
 def metrics_markdown(report: dict[str, Any]) -> str:
-    """The report as Markdown: a summary table (model and identity rows) and one row per pair."""
+    """The report as Markdown: a summary table (a row per method) and one row per pair."""
     ds, opts, counts = report["dataset"], report["options"], report["counts"]
     ckpt = report.get("checkpoint", {})
     lines = [
@@ -372,7 +400,8 @@ def metrics_markdown(report: dict[str, Any]) -> str:
         "| | R_Gt | R_Ch | C_De | C_Pr | geo |",
         "|---|---|---|---|---|---|",
     ]
-    for who in ("identity", "model"):
+    methods = methods_of(report)
+    for who in methods:
         m = report["means"][who]
         lines.append(f"| {who} | " + " | ".join(_cell(m[k]) for k in ("R_Gt", "R_Ch", "C_De", "C_Pr", "geo")) + " |")
     if "model" in report["pck"]:
@@ -381,13 +410,14 @@ def metrics_markdown(report: dict[str, Any]) -> str:
         if picks:
             lines += ["", "| PCK at geodesic error / sqrt(area) <= | " + " | ".join(f"{k:g}" for k in picks) + " |",
                       "|---|" + "---|" * len(picks)]
-            for who in ("identity", "model"):
+            for who in methods:
                 curve = np.asarray(report["pck"][who])
                 lines.append(f"| {who} | " + " | ".join(f"{curve[np.isclose(thr, k)][0]:.3f}" for k in picks) + " |")
-    lines += ["", "| source | target | C_De | C_Pr | geo | identity C_De | identity C_Pr | identity geo |",
-              "|---|---|---|---|---|---|---|---|"]
+    order = [who for who in methods if who != "identity"] + ["identity"]
+    header = [k if who == "model" else f"{who} {k}" for who in order for k in CORRESPONDENCE_KEYS]
+    lines += ["", "| source | target | " + " | ".join(header) + " |", "|---|---|" + "---|" * len(header)]
     for p in report["correspondence"]:
-        cells = [_cell(p[who].get(k)) for who in ("model", "identity") for k in CORRESPONDENCE_KEYS]
+        cells = [_cell(p[who].get(k)) for who in order for k in CORRESPONDENCE_KEYS]
         lines.append(f"| {p['source_name']} | {p['target_name']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -406,7 +436,7 @@ def write_report(report: dict[str, Any], out_dir: str | Path) -> dict[str, Path]
     pck = report["pck"]
     if "model" in pck:
         paths["pck"] = plot_pck(
-            pck["thresholds"], {"model": pck["model"], "identity": pck["identity"]}, out / "pck.png",
+            pck["thresholds"], {who: pck[who] for who in methods_of(report)}, out / "pck.png",
             xlabel="geodesic error / sqrt(target area)",
             title=f"{report['dataset']['name']}: {report['counts']['pairs']} {report['options']['pairs']} pairs",
         )

@@ -17,6 +17,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--template-index", type=int, default=0, help="dataset index of the reconstruction template")
     p.add_argument("--max-targets", type=int, default=None, help="reconstruct a seeded subset of this many shapes")
     p.add_argument("--geodesic", default="auto", help="auto (heat if potpourri3d is installed), heat, dijkstra, none")
+    p.add_argument("--adapt", type=int, default=0, metavar="N",
+                   help="also evaluate the model fine-tuned on each pair for N steps (as ud2e match --adapt)")
+    p.add_argument("--adapt-lr", type=float, default=1e-3)
     p.add_argument("-o", "--out", required=True, help="output folder: metrics.json, metrics.md, pck.png")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--device", default="auto")
@@ -26,24 +29,25 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from ud2e.data.spec import open_dataset
-    from ud2e.evaluate import EvaluationOptions, evaluate_checkpoint, write_report
+    from ud2e.evaluate import EvaluationOptions, evaluate_checkpoint, methods_of, write_report
 
     set_threads(args.threads)
     options = EvaluationOptions(
         pairs=args.pairs, max_pairs=args.max_pairs, seed=args.seed, template_index=args.template_index,
-        max_targets=args.max_targets, geodesic=args.geodesic,
+        max_targets=args.max_targets, geodesic=args.geodesic, adapt_steps=args.adapt, adapt_lr=args.adapt_lr,
     )
     try:
         options.validate()
     except ValueError as err:
-        raise UsageError(str(err).replace("max_pairs", "--max-pairs").replace("max_targets", "--max-targets")) from None
+        message = str(err).replace("max_pairs", "--max-pairs").replace("max_targets", "--max-targets")
+        raise UsageError(message.replace("adapt_steps", "--adapt").replace("adapt_lr", "--adapt-lr")) from None
     dataset = open_dataset(args.data)
     report = evaluate_checkpoint(args.checkpoint, dataset, options, device=pick_device(args.device),
                                  progress=not args.quiet)
     report["dataset"]["spec"] = args.data
     paths = write_report(report, args.out)
     means, seconds = report["means"], report["seconds"]
-    for who in ("identity", "model"):
+    for who in methods_of(options):
         m = means[who]
         cells = ", ".join(f"{k} {m[k]:.3f}" if m[k] is not None else f"{k} n/a" for k in m)
         print(f"{who}: {cells}")
