@@ -110,6 +110,8 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints (one is also written at the last step).
         log_every: steps averaged into one row of `log.csv` and TensorBoard.
         workers: data-loader worker processes (0: load in the training process).
+        yaw_deg: augmentation, each target turned about the vertical axis by up to this many degrees (0: off;
+            the paper's schedule has none).
         seed: seeds the initial weights and the pair stream.
     """
 
@@ -125,6 +127,7 @@ class TrainConfig:
     log_every: int = 10
     workers: int = 1
     seed: int = 0
+    yaw_deg: float = 0.0
 
     def __post_init__(self) -> None:
         _check_positive(self, "steps", "pairs_per_step", "cycle_patience", "val_every", "val_pairs",
@@ -133,6 +136,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr!r}")
         if not 0.0 <= self.cycle_max_fraction <= 1.0:
             raise ValueError(f"TrainConfig.cycle_max_fraction must be in [0, 1], got {self.cycle_max_fraction!r}")
+        if not 0.0 <= self.yaw_deg <= 180.0:
+            raise ValueError(f"TrainConfig.yaw_deg must be in [0, 180], got {self.yaw_deg!r}")
         if self.cycle_min_steps < 0 or self.workers < 0:
             raise ValueError(
                 f"TrainConfig.cycle_min_steps and workers must be >= 0, got {self.cycle_min_steps}, {self.workers}"

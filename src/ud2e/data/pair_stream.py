@@ -1,7 +1,8 @@
 """Random source/target pairs for template-free training, prepared inside data-loader workers.
 
-Item `i` of the stream is a pure function of (seed, rank, i): which two shapes, and the randomized
-hierarchy of each. So a run killed at any moment and resumed from a checkpoint at step s sees exactly the
+Item `i` of the stream is a pure function of (seed, rank, i): which two shapes, the randomized hierarchy
+of each and, with `yaw_deg`, the rotation of the target about the vertical (Y) axis, uniform in
+[-yaw_deg, yaw_deg] (augmentation: FAUST, for one, has poses turned by up to 95 degrees). So a run killed at any moment and resumed from a checkpoint at step s sees exactly the
 pairs and hierarchies it would have seen, whatever the number of workers.
 
 Shapes: each item is (source, target) `PreparedBatch` of one mesh each.
@@ -43,6 +44,7 @@ class PairStream(Dataset):
         network_prepare: `UD2ENet.prepare`, run here so workers build the network's tables.
         length: nominal number of pairs (the loader's sampler picks which pair numbers are read).
         cache_meshes: decimated training meshes kept per process (decimating on every read is slow).
+        yaw_deg: rotate each target about the vertical axis by a uniform angle in [-yaw_deg, yaw_deg].
     """
 
     def __init__(
@@ -57,7 +59,10 @@ class PairStream(Dataset):
         network_prepare=None,
         length: int = 1 << 40,
         cache_meshes: int = 64,
+        yaw_deg: float = 0.0,
     ) -> None:
+        if not 0.0 <= yaw_deg <= 180.0:
+            raise ValueError(f"yaw_deg must be in [0, 180], got {yaw_deg!r}")
         all_indices = np.arange(len(dataset)) if indices is None else np.asarray(indices)
         shard = all_indices[rank::world_size] if len(all_indices) >= 2 * world_size else all_indices
         if len(shard) < 2:
@@ -71,6 +76,7 @@ class PairStream(Dataset):
         self.length = length
         self.scale = float(getattr(dataset, "scale_to_metres", 1.0) or 1.0)
         self.cache_meshes = cache_meshes
+        self.yaw_deg = float(yaw_deg)
         self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
     def __len__(self) -> int:
@@ -81,6 +87,13 @@ class PairStream(Dataset):
         rng = np.random.default_rng([self.seed, self.rank, i])
         a, b = rng.choice(len(self.shard), size=2, replace=False)
         return int(self.shard[a]), int(self.shard[b])
+
+    def yaw(self, i: int) -> float:
+        """The rotation (radians, about +Y) applied to the target of pair i; 0 without augmentation."""
+        if self.yaw_deg == 0.0:
+            return 0.0
+        rng = np.random.default_rng([self.seed, self.rank, i, 2])
+        return float(np.radians(rng.uniform(-self.yaw_deg, self.yaw_deg)))
 
     def mesh(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The training mesh of dataset shape `index` (cached; a pure function of the shape)."""
@@ -98,10 +111,18 @@ class PairStream(Dataset):
         s, t = self.pair(i)
         gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, self.rank, i, 1]).integers(2**62)))
         out = []
-        for index in (s, t):
+        for index, angle in ((s, 0.0), (t, self.yaw(i))):
             verts, faces = self.mesh(index)
+            if angle != 0.0:
+                verts = verts @ yaw_rotation(angle).T.astype(verts.dtype)
             out.append(prepare_batch([(verts, faces)], self.geometry, generator=gen, network_prepare=self.network_prepare))
         return out[0], out[1]
+
+
+def yaw_rotation(angle: float) -> np.ndarray:
+    """(3, 3) rotation by `angle` radians about +Y (the vertical axis of the training frame)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def identity_collate(item):

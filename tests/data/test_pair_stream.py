@@ -1,0 +1,63 @@
+"""The training pair stream: pure function of (seed, rank, i), rank shards, yaw augmentation."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tests.synthetic_pairs import body_dataset
+from ud2e.config import GeometryConfig, TrainConfig
+from ud2e.data.pair_stream import PairStream, yaw_rotation
+
+GEOMETRY = GeometryConfig(decimate_to=400)
+
+
+@pytest.fixture(scope="module")
+def data():
+    return body_dataset(6)
+
+
+def test_items_are_a_pure_function_of_the_pair_number(data):
+    a, b = PairStream(data, GEOMETRY, seed=3), PairStream(data, GEOMETRY, seed=3)
+    for i in (0, 7, 123):
+        (s1, t1), (s2, t2) = a[i], b[i]
+        assert torch.equal(s1.verts, s2.verts) and torch.equal(t1.verts, t2.verts)
+        assert torch.equal(s1.hierarchy.clusters[0], s2.hierarchy.clusters[0])
+        src, tgt = a.pair(i)
+        assert src != tgt
+    assert [a.pair(i) for i in range(20)] != [PairStream(data, GEOMETRY, seed=4).pair(i) for i in range(20)]
+
+
+def test_ranks_draw_from_disjoint_shards(data):
+    ranks = [PairStream(data, GEOMETRY, rank=r, world_size=2) for r in range(2)]
+    drawn = [{k for i in range(50) for k in stream.pair(i)} for stream in ranks]
+    assert drawn[0] == {0, 2, 4} and drawn[1] == {1, 3, 5}
+
+
+def test_yaw_rotation_is_a_rotation_about_y():
+    r = yaw_rotation(math.pi / 2)
+    np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(r @ [1.0, 0.0, 0.0], [0.0, 0.0, -1.0], atol=1e-15)
+    np.testing.assert_allclose(r @ [0.0, 1.0, 0.0], [0.0, 1.0, 0.0])
+
+
+def test_yaw_augmentation_turns_only_the_target_within_range(data):
+    plain, turned = PairStream(data, GEOMETRY, seed=1), PairStream(data, GEOMETRY, seed=1, yaw_deg=90.0)
+    angles = [turned.yaw(i) for i in range(200)]
+    assert max(abs(a) for a in angles) <= math.pi / 2 and np.std(angles) > 0.7  # uniform on +-90 deg: 0.91
+    assert all(plain.yaw(i) == 0.0 for i in range(10))
+    for i in range(3):
+        (s0, t0), (s1, t1) = plain[i], turned[i]
+        assert torch.equal(s0.verts, s1.verts)
+        expected = t0.verts.double() @ torch.as_tensor(yaw_rotation(turned.yaw(i))).T
+        torch.testing.assert_close(t1.verts.double(), expected, atol=1e-5, rtol=0)
+        # the hierarchy depends on the shape only through rotation-invariant edge lengths
+        assert torch.equal(t0.hierarchy.clusters[0], t1.hierarchy.clusters[0])
+
+
+def test_bad_yaw_is_refused(data):
+    with pytest.raises(ValueError, match="yaw_deg must be in"):
+        PairStream(data, GEOMETRY, yaw_deg=-1.0)
+    with pytest.raises(ValueError, match="TrainConfig.yaw_deg must be in"):
+        TrainConfig(yaw_deg=200.0)
