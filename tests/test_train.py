@@ -16,9 +16,9 @@ import torch
 from tests.synthetic_pairs import TINY_MODEL, ShapeList, assert_same_weights, body_dataset, model_weights, tiny_config
 from ud2e.checkpoint import load_checkpoint
 from ud2e.cli import main
-from ud2e.config import save_config
+from ud2e.config import TrainConfig, save_config
 from ud2e.objective import TERMS
-from ud2e.train import LOG_COLUMNS, train
+from ud2e.train import LOG_COLUMNS, learning_rate, train
 
 
 def log_rows(run_dir: Path) -> list[dict[str, str]]:
@@ -90,6 +90,26 @@ def test_resume_continues_exactly(tmp_path, straight, data):
     assert a["tracker"] == b["tracker"] and torch.equal(a["rng"]["torch"], b["rng"]["torch"])
     for x, y in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
         assert torch.equal(x["exp_avg_sq"], y["exp_avg_sq"])
+
+
+def test_learning_rate_schedules():
+    constant = TrainConfig(steps=100, lr=2e-3)
+    assert [learning_rate(constant, k) for k in (0, 50, 99)] == [2e-3] * 3
+    cosine = TrainConfig(steps=100, lr=2e-3, lr_schedule="cosine", lr_final=2e-5)
+    assert learning_rate(cosine, 0) == 2e-3 and learning_rate(cosine, 100) == pytest.approx(2e-5, abs=1e-18)
+    assert learning_rate(cosine, 50) == pytest.approx((2e-3 + 2e-5) / 2, rel=1e-12)
+    rates = [learning_rate(cosine, k) for k in range(101)]
+    assert all(a > b for a, b in zip(rates, rates[1:]))
+
+
+def test_cosine_run_uses_the_schedule_and_resumes_exactly(tmp_path, data):
+    config = tiny_config(steps=4, lr_schedule="cosine", lr_final=1e-5)
+    train(config, data, tmp_path / "straight", progress=False)
+    state = load_checkpoint(tmp_path / "straight" / "checkpoint.pt")
+    assert state["optimizer"]["param_groups"][0]["lr"] == pytest.approx(learning_rate(config.train, 3))
+    train(config, data, tmp_path / "split", until=2, progress=False)
+    train(config, data, tmp_path / "split", resume=True, progress=False)
+    assert_same_weights(model_weights(tmp_path / "split"), model_weights(tmp_path / "straight"))
 
 
 def test_resume_with_more_steps_extends_the_run(tmp_path, data):

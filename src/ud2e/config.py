@@ -20,6 +20,7 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 Variant = Literal["full", "ge"]
 Assignment = Literal["trace", "knn"]
+Schedule = Literal["constant", "cosine"]
 
 
 @dataclass(frozen=True)
@@ -101,7 +102,10 @@ class TrainConfig:
     Attributes:
         steps: optimizer steps in total.
         pairs_per_step: source/target pairs per optimizer step (gradients accumulated on the CPU).
-        lr: Adam learning rate (the paper's fixed 1e-3).
+        lr: Adam learning rate (the paper's fixed 1e-3); with the cosine schedule, the rate at step 0.
+        lr_schedule: "constant" (the paper) or "cosine": from `lr` at step 0 down to `lr_final` at `steps`,
+            lr_final + (lr - lr_final) (1 + cos(pi step / steps)) / 2, a pure function of the step.
+        lr_final: the cosine schedule's last rate.
         cycle_patience: evaluations without improvement of the cycle term before it is switched off.
         cycle_min_steps: the cycle phase lasts at least this many steps.
         cycle_max_fraction: the cycle phase ends at the latest after this fraction of `steps`.
@@ -118,6 +122,8 @@ class TrainConfig:
     steps: int = 20000
     pairs_per_step: int = 1
     lr: float = 1e-3
+    lr_schedule: Schedule = "constant"
+    lr_final: float = 0.0
     cycle_patience: int = 5
     cycle_min_steps: int = 1000
     cycle_max_fraction: float = 0.1
@@ -136,6 +142,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr!r}")
         if not 0.0 <= self.cycle_max_fraction <= 1.0:
             raise ValueError(f"TrainConfig.cycle_max_fraction must be in [0, 1], got {self.cycle_max_fraction!r}")
+        if self.lr_schedule not in get_args(Schedule):
+            raise ValueError(f"TrainConfig.lr_schedule must be one of {get_args(Schedule)}, got {self.lr_schedule!r}")
+        if not (math.isfinite(self.lr_final) and 0.0 <= self.lr_final <= self.lr):
+            raise ValueError(f"TrainConfig.lr_final must be in [0, lr], got {self.lr_final!r}")
         if not 0.0 <= self.yaw_deg <= 180.0:
             raise ValueError(f"TrainConfig.yaw_deg must be in [0, 180], got {self.yaw_deg!r}")
         if self.cycle_min_steps < 0 or self.workers < 0:

@@ -197,6 +197,14 @@ def _resolve_config(config: RunConfig, state: dict | None, steps: int | None, wo
     return config
 
 
+def learning_rate(train: TrainConfig, step: int) -> float:
+    """Adam's learning rate for the update that ends step `step` (0-based) under `train`'s schedule."""
+    if train.lr_schedule == "constant":
+        return train.lr
+    progress = min(step, train.steps) / train.steps
+    return train.lr_final + 0.5 * (train.lr - train.lr_final) * (1.0 + math.cos(math.pi * progress))
+
+
 def _init_weights(path: Path, config: RunConfig) -> dict[str, Tensor]:
     """The model weights of a checkpoint to start a fresh run from; its model config must be `config.model`."""
     if not path.is_file():
@@ -356,6 +364,8 @@ def train(
                     (terms["total"] / pps).backward()
                 for name in sums:
                     sums[name] += float(terms[name].detach()) / pps
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(tc, step)
             optimizer.step()
             step += 1
             for name in window:

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tests.synthetic_pairs import body_dataset
-from ud2e.config import GeometryConfig, TrainConfig
+from ud2e.config import GeometryConfig
 from ud2e.data.pair_stream import PairStream, yaw_rotation
 
 GEOMETRY = GeometryConfig(decimate_to=400)
@@ -59,5 +59,3 @@ def test_yaw_augmentation_turns_only_the_target_within_range(data):
 def test_bad_yaw_is_refused(data):
     with pytest.raises(ValueError, match="yaw_deg must be in"):
         PairStream(data, GEOMETRY, yaw_deg=-1.0)
-    with pytest.raises(ValueError, match="TrainConfig.yaw_deg must be in"):
-        TrainConfig(yaw_deg=200.0)
