@@ -10,7 +10,7 @@ Errors against the ground truth (FAUST registrations share one topology: vertex 
 Euclidean distance between predicted and true target vertex over all vertices (cm), and mean geodesic error /
 sqrt(area) x100 over a seeded sample of `--geodesic-rows` vertices per pair.
 
-    python benchmarks/faust_matching.py [--pairs 10] [--checkpoint CKPT] [--threads 2] [--refine 100] [--adapt 200]
+    python benchmarks/faust_matching.py [--pairs 10] [--checkpoint CKPT] [--threads 2] [--refine 100] [--adapt 300]
 
 Needs ../shared/data/faust (research use only; read in place). Pairs: seeded inter-subject pairs.
 """
@@ -62,7 +62,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--refine", type=int, default=100)
-    parser.add_argument("--adapt", type=int, default=200, help="steps of the --adapt row (0: leave it out)")
+    parser.add_argument("--adapt", type=int, default=300, help="steps of the --adapt row (0: leave it out)")
     parser.add_argument("--skip-nricp", action="store_true")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
     args = parser.parse_args()
