@@ -213,11 +213,9 @@ def _geodesic(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: n
     return dict(zip(deformed, errors)), solver.method
 
 
-def methods_of(report_or_options: Any) -> tuple[str, ...]:
-    """The methods a report holds (or options evaluate): identity, model and, with adaptation, adapted."""
-    steps = report_or_options.adapt_steps if isinstance(report_or_options, EvaluationOptions) else (
-        report_or_options["options"].get("adapt_steps", 0))
-    return ("identity", "model", "adapted") if steps else ("identity", "model")
+def methods_of(adapt_steps: int) -> tuple[str, ...]:
+    """The evaluated methods: identity, model and, with adaptation steps, adapted."""
+    return ("identity", "model", "adapted") if adapt_steps else ("identity", "model")
 
 
 def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict, options: EvaluationOptions) -> dict:
@@ -266,7 +264,7 @@ def evaluate_model(
         others = sorted(int(j) for j in rng.choice(others, size=options.max_targets, replace=False))
     cache = _ShapeCache(dataset, config.geometry, options.seed)
     thresholds = np.linspace(0.0, PCK_MAX, options.pck_points)
-    methods = methods_of(options)
+    methods = methods_of(options.adapt_steps)
     pck_sums = {who: np.zeros_like(thresholds) for who in methods}
     geodesic_method = None
     correspondence, reconstruction = [], []
@@ -400,7 +398,7 @@ def metrics_markdown(report: dict[str, Any]) -> str:
         "| | R_Gt | R_Ch | C_De | C_Pr | geo |",
         "|---|---|---|---|---|---|",
     ]
-    methods = methods_of(report)
+    methods = tuple(report["means"])  # identity, model[, adapted]
     for who in methods:
         m = report["means"][who]
         lines.append(f"| {who} | " + " | ".join(_cell(m[k]) for k in ("R_Gt", "R_Ch", "C_De", "C_Pr", "geo")) + " |")
@@ -436,7 +434,7 @@ def write_report(report: dict[str, Any], out_dir: str | Path) -> dict[str, Path]
     pck = report["pck"]
     if "model" in pck:
         paths["pck"] = plot_pck(
-            pck["thresholds"], {who: pck[who] for who in methods_of(report)}, out / "pck.png",
+            pck["thresholds"], {who: pck[who] for who in report["means"]}, out / "pck.png",
             xlabel="geodesic error / sqrt(target area)",
             title=f"{report['dataset']['name']}: {report['counts']['pairs']} {report['options']['pairs']} pairs",
         )

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     report["dataset"]["spec"] = args.data
     paths = write_report(report, args.out)
     means, seconds = report["means"], report["seconds"]
-    for who in methods_of(options):
+    for who in methods_of(options.adapt_steps):
         m = means[who]
         cells = ", ".join(f"{k} {m[k]:.3f}" if m[k] is not None else f"{k} n/a" for k in m)
         print(f"{who}: {cells}")
