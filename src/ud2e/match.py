@@ -90,6 +90,11 @@ class MatchOptions:
     seed: int = 0
     picture: bool = True
 
+    def __post_init__(self) -> None:
+        if self.partial and self.adapt_steps > 0:
+            raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
+                             "combined with --partial / partial=True")
+
 
 @dataclass(frozen=True)
 class MatchResult:
@@ -332,9 +337,6 @@ class Matcher:
         """
         options = MatchOptions() if options is None else options
         source, target = Path(source), Path(target)
-        if options.partial and options.adapt_steps > 0:
-            raise ValueError("adapting the network uses the symmetric training objective; it cannot be combined "
-                             "with a partial target (--partial)")
         timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation"), 0.0)
         clock = time.perf_counter()
         src_mesh, warnings = self._load(source, "source", allow_point_cloud=False)

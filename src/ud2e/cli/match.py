@@ -89,8 +89,6 @@ def _options(args: argparse.Namespace):
     for name, value in rates:
         if not value > 0:
             raise UsageError(f"{name} must be > 0, got {value}")
-    if args.partial and args.adapt > 0:
-        raise UsageError("--adapt fine-tunes on the symmetric training objective; it cannot be combined with --partial")
     if args.arap_weight is not None and not args.arap_weight >= 0:
         raise UsageError(f"--arap-weight must be >= 0, got {args.arap_weight}")
     template = None
