@@ -10,7 +10,10 @@ Errors against the ground truth (FAUST registrations share one topology: vertex 
 Euclidean distance between predicted and true target vertex over all vertices (cm), and mean geodesic error /
 sqrt(area) x100 over a seeded sample of `--geodesic-rows` vertices per pair.
 
-    python benchmarks/faust_matching.py [--pairs 10] [--checkpoint CKPT] [--threads 2] [--refine 100] [--adapt 300]
+    python benchmarks/faust_matching.py [--pairs 10] [--seed 0] [--checkpoint CKPT] [--threads 2] [--refine 100]
+        [--adapt 300] [--json PER_PAIR.json]
+
+`--json` also writes every pair's numbers (so that draws with different seeds can be pooled).
 
 Needs ../shared/data/faust (research use only; read in place). Pairs: seeded inter-subject pairs.
 """
@@ -18,6 +21,8 @@ Needs ../shared/data/faust (research use only; read in place). Pairs: seeded int
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import time
 from pathlib import Path
 
@@ -55,6 +60,18 @@ def nricp(src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.ndarray:
     return _nearest(np.asarray(deformed), tgt.vertices)
 
 
+def _write_json(path: str, pairs: list, results: dict, args: argparse.Namespace) -> None:
+    """Per-pair results so far (rewritten after every pair, atomically: a killed run keeps what it finished)."""
+    done = len(next(iter(results.values())))
+    record = {"seed": args.seed, "threads": args.threads, "pairs": [list(p) for p in pairs[:done]],
+              "methods": {name: [{"mean_error_cm": e, "geodesic_x100": g, "seconds": t} for e, g, t in rows]
+                          for name, rows in results.items()}}
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        json.dump(record, f, indent=1)
+    os.replace(tmp, path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=10)
@@ -64,6 +81,7 @@ def main() -> None:
     parser.add_argument("--refine", type=int, default=100)
     parser.add_argument("--adapt", type=int, default=300, help="steps of the --adapt row (0: leave it out)")
     parser.add_argument("--skip-nricp", action="store_true")
+    parser.add_argument("--json", default=None, help="write the per-pair results here")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -99,6 +117,8 @@ def main() -> None:
             euclid = 100 * np.linalg.norm(b.verts[match] - b.verts[truth], axis=1).mean()
             geo, _ = normalized_pair_distances(b.verts, b.faces, match[rows], truth[rows])
             results.setdefault(name, []).append((float(euclid), float(100 * np.mean(geo)), seconds))
+        if args.json:
+            _write_json(args.json, pairs, results, args)
         print(f"pair {i:03d} -> {j:03d}: " + ", ".join(f"{k} {v[-1][0]:.1f} cm" for k, v in results.items()), flush=True)
     print(f"\nFAUST registrations, {len(pairs)} inter-subject pairs (seed {args.seed}), 6890 vertices each, "
           f"torch threads {args.threads}\n")

@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import copy
 import math
+import sys
 from typing import NamedTuple
 
 import torch
+from tqdm import tqdm
 
 from ud2e.config import LossWeights
 from ud2e.nn.model import UD2ENet
@@ -53,6 +55,7 @@ def adapt_network(
     *,
     steps: int,
     lr: float = 1e-3,
+    progress: bool = False,
 ) -> AdaptResult:
     """Fine-tune a copy of `model` on one source/target pair with the training objective.
 
@@ -63,6 +66,7 @@ def adapt_network(
             when its weight is positive.
         steps: Adam steps (0 returns a copy of the network as it is).
         lr: Adam learning rate on the weights.
+        progress: show a tqdm bar on stderr (the objective as its postfix).
 
     Returns:
         AdaptResult with the best copy and the objective and Chamfer before and after.
@@ -84,7 +88,8 @@ def adapt_network(
     history: list[float] = []
     start = (math.nan, math.nan)
     best = (math.inf, math.nan, copy.deepcopy(adapted.state_dict()))
-    with torch.enable_grad():
+    bar = tqdm(total=steps, desc="adapt", unit="step", leave=False, disable=not progress, file=sys.stderr)
+    with torch.enable_grad(), bar:
         for step in range(steps + 1):
             optimizer.zero_grad()
             terms = compute_objective(adapted(src.inputs, tgt.inputs), src, tgt, weights, phase=phase)
@@ -98,6 +103,8 @@ def adapt_network(
                 break
             terms["total"].backward()
             optimizer.step()
+            bar.update()
+            bar.set_postfix(objective=f"{value:.4g}", best=f"{best[0]:.4g}", refresh=False)
     adapted.load_state_dict(best[2])
     for p in params:
         p.requires_grad_(False)

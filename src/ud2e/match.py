@@ -179,12 +179,15 @@ class Matcher:
         config: the run configuration stored with the checkpoint (geometry and loss weights are read).
         checkpoint: where the model came from (for the report).
         device: where the network and the optimization loops run.
+        progress: show a progress bar on stderr during `--adapt` (the one slow stage).
     """
 
     def __init__(
-        self, model: UD2ENet, config: RunConfig, checkpoint: Path | None = None, *, device: str | torch.device = "cpu"
+        self, model: UD2ENet, config: RunConfig, checkpoint: Path | None = None, *,
+        device: str | torch.device = "cpu", progress: bool = False,
     ) -> None:
         self.device = torch.device(device)
+        self.progress = progress
         self.model = model.to(self.device).eval()
         self.config = config
         self.checkpoint = checkpoint
@@ -192,7 +195,8 @@ class Matcher:
 
     @classmethod
     def from_checkpoint(
-        cls, path: str | os.PathLike[str] | None = None, *, device: str | torch.device = "cpu"
+        cls, path: str | os.PathLike[str] | None = None, *, device: str | torch.device = "cpu",
+        progress: bool = False,
     ) -> Matcher:
         """Load a checkpoint (default: the bundled one) into a Matcher.
 
@@ -211,7 +215,7 @@ class Matcher:
             model.load_state_dict(payload["model"])
         except (RuntimeError, TypeError, ValueError, KeyError) as err:
             raise ValueError(f"checkpoint {path} does not fit its own config: {str(err).splitlines()[0]}") from None
-        return cls(model, config, path, device=device)
+        return cls(model, config, path, device=device, progress=progress)
 
     # ------------------------------------------------------------------------------------------ stages
 
@@ -256,7 +260,7 @@ class Matcher:
         model = self.model
         if options.adapt_steps > 0:
             adapted = adapt_network(self.model, src, tgt, self.config.losses, steps=options.adapt_steps,
-                                    lr=options.adapt_lr)
+                                    lr=options.adapt_lr, progress=self.progress)
             model = adapted.model
             with torch.no_grad():
                 transforms = model(src.inputs, tgt.inputs, both_directions=False).transforms_st

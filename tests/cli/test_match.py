@@ -115,7 +115,8 @@ def test_adapt_stage_is_reported_before_the_others(data, tmp_path, capsys):
     root, _, _ = data
     out = tmp_path / "out"
     code, _, err = _run(capsys, root / "capsule.ply", root / "capsule_rotated.ply", "-o", out, "--checkpoint",
-                        root / "tiny.pt", "--adapt", "30", "--adapt-lr", "3e-3", "--refine", "5", "--no-picture")
+                        root / "tiny.pt", "--adapt", "30", "--adapt-lr", "3e-3", "--refine", "5", "--no-picture",
+                        "--quiet")
     assert (code, err) == (0, [])
     report = json.loads((out / "report.json").read_text())
     stages = report["stages"]["source->target"]
@@ -124,6 +125,18 @@ def test_adapt_stage_is_reported_before_the_others(data, tmp_path, capsys):
     assert stages["adapt"]["chamfer_after"] < stages["adapt"]["chamfer_before"]
     assert stages["refine"]["chamfer_before"] == pytest.approx(stages["adapt"]["chamfer_after"], rel=1e-5)
     assert report["options"]["adapt_steps"] == 30 and report["timings_s"]["adapt"] > 0
+
+
+def test_adapt_shows_a_progress_bar_unless_quiet(data, tmp_path, capsys):
+    root, _, _ = data
+    args = [root / "capsule.ply", root / "capsule_rotated.ply", "--checkpoint", root / "tiny.pt", "--adapt", "4",
+            "--no-picture"]
+    code, _, err = _run(capsys, *args[:2], "-o", tmp_path / "shown", *args[2:])
+    assert code == 0 and "adapt:" in " ".join(err)
+    code, _, err = _run(capsys, *args[:2], "-o", tmp_path / "quiet", *args[2:], "--quiet")
+    assert (code, err) == (0, [])
+    shown, quiet = (json.loads((tmp_path / name / "report.json").read_text()) for name in ("shown", "quiet"))
+    assert shown["stages"] == quiet["stages"]  # the bar does not change the result
 
 
 def test_batch_with_relative_paths_keeps_line_order(data, tmp_path, capsys):

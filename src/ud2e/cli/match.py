@@ -1,7 +1,7 @@
 """`ud2e match`: dense correspondence between two meshes, or between the pairs listed in a file.
 
     ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
-               [--latent-steps N] [--refine N]
+               [--latent-steps N] [--refine N] [--quiet]
     ud2e match --pairs PAIRS.txt -o OUT ...
 
 One pair writes its result folder at OUT; a pairs file (one "SOURCE TARGET" per line, paths relative to the
@@ -43,6 +43,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--no-picture", action="store_true", help="do not render match.png")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (shown during --adapt)")
     return p
 
 
@@ -126,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
         pairs = read_pairs(args.pairs)
         if out.exists() and not out.is_dir():
             raise UsageError(f"-o {out} exists and is not a folder")
-    matcher = Matcher.from_checkpoint(args.checkpoint, device=pick_device(args.device))
+    matcher = Matcher.from_checkpoint(args.checkpoint, device=pick_device(args.device), progress=not args.quiet)
 
     if args.pairs is None:
         result = matcher.match(pairs[0][0], pairs[0][1], options)
