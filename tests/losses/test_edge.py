@@ -1,4 +1,4 @@
-"""Tests for ud2e.losses.edge: mean squared change of edge lengths."""
+"""Tests for ud2e.losses.edge: mean relative change of edge lengths, |l'/l - 1| (3D-CODED's form)."""
 
 import inspect
 import math
@@ -34,7 +34,7 @@ def edge_naive(deformed, rest, edge_index):
     for i, j in edge_index.T.tolist():
         new_length = math.dist(deformed[i].tolist(), deformed[j].tolist())
         old_length = math.dist(rest[i].tolist(), rest[j].tolist())
-        total += (new_length - old_length) ** 2
+        total += abs(new_length / old_length - 1.0)
     return total / edge_index.shape[1]
 
 
@@ -47,7 +47,7 @@ def test_shape_dtype_and_hand_value():
     loss = edge_length_loss(stretched, TRIANGLE, TRIANGLE_EDGES)
     assert loss.shape == () and loss.dtype == torch.float64
     # Edge 0-1: 1 -> 2; edge 0-2: 1 -> 1; edge 1-2: sqrt 2 -> sqrt 5.
-    expected = (1.0 + 0.0 + (math.sqrt(5) - math.sqrt(2)) ** 2) / 3
+    expected = (1.0 + 0.0 + (math.sqrt(5) / math.sqrt(2) - 1.0)) / 3
     assert loss.item() == pytest.approx(expected, rel=1e-12)
 
 
@@ -69,7 +69,24 @@ def test_matches_naive_reference():
 def test_rigid_motion_gives_zero():
     verts, edges = icosphere(1)
     moved = verts @ random_rotation(1).T + torch.tensor([0.3, -2.0, 5.0], dtype=torch.float64)
-    assert edge_length_loss(moved, verts, edges).item() < 1e-28
+    assert edge_length_loss(moved, verts, edges).item() < 1e-14  # L1 of rounding errors
+
+
+def test_same_value_in_any_unit():
+    verts, edges = icosphere(1)
+    deformed = verts + 0.1 * torch.randn(verts.shape, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    metres = edge_length_loss(deformed, verts, edges)
+    millimetres = edge_length_loss(1000 * deformed, 1000 * verts, edges)
+    assert millimetres.item() == pytest.approx(metres.item(), rel=1e-12)
+
+
+def test_zero_length_rest_edge_counts_as_unchanged():
+    rest = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64)
+    deformed = rest.clone()
+    deformed[1, 0] = 0.5
+    loss = edge_length_loss(deformed, rest, TRIANGLE_EDGES)
+    # Edge 0-1 has no rest length (ratio 1); edge 0-2 unchanged; edge 1-2: 1 -> sqrt(1.25).
+    assert loss.item() == pytest.approx((math.sqrt(1.25) - 1.0) / 3, rel=1e-12)
 
 
 def test_gradcheck():

@@ -1,4 +1,4 @@
-"""Tests for ud2e.losses.laplacian: uniform Laplacian coordinates and their change under deformation."""
+"""Tests for ud2e.losses.laplacian: uniform Laplacian coordinates and the change of their norms (3D-CODED)."""
 
 import inspect
 import math
@@ -50,28 +50,38 @@ def test_hexagon_fan_by_hand():
     # which sum to 2 cos(60 deg) p = p, so delta = p - p / 3 = 2/3 p.
     torch.testing.assert_close(delta[0], torch.zeros(3, dtype=torch.float64))
     torch.testing.assert_close(delta[1:], 2.0 / 3.0 * verts[1:])
-    # Lift the centre by h: the centre's delta changes by h, each ring vertex's by -h/3.
+    # Lift the centre by h: the centre's delta goes from 0 to (0, 0, h), each ring vertex's from 2/3 p (norm
+    # 2/3) to 2/3 p - (0, 0, h/3), of norm sqrt(4/9 + h^2/9).
     h = 0.3
     lifted = verts.clone()
     lifted[0, 2] = h
     loss = laplacian_loss(lifted, verts, edges)
     assert loss.shape == ()
-    assert loss.item() == pytest.approx((h**2 + 6 * (h / 3) ** 2) / 7, rel=1e-12)  # = 5 h^2 / 21
+    assert loss.item() == pytest.approx((h + 6 * (math.sqrt(4 / 9 + h**2 / 9) - 2 / 3)) / 7, rel=1e-12)
 
 
 def test_matches_dense_reference():
     verts, edges = icosphere(1)
     deformed = verts + 0.1 * torch.randn(verts.shape, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     torch.testing.assert_close(uniform_laplacian(deformed, edges), laplacian_dense(deformed, edges))
-    change = laplacian_dense(deformed, edges) - laplacian_dense(verts, edges)
-    expected = change.square().sum(dim=1).mean()
+    norms = [laplacian_dense(v, edges).norm(dim=1) for v in (deformed, verts)]
+    expected = (norms[0] - norms[1]).abs().mean()
     torch.testing.assert_close(laplacian_loss(deformed, verts, edges), expected)
 
 
 def test_translation_gives_zero():
     verts, edges = icosphere(1)
     moved = verts + torch.tensor([1.5, -0.2, 3.0], dtype=torch.float64)
-    assert laplacian_loss(moved, verts, edges).item() < 1e-28
+    assert laplacian_loss(moved, verts, edges).item() < 1e-14  # L1 of rounding errors
+
+
+def test_rotation_gives_zero():
+    # The squared difference of Laplacian coordinates penalized a rotated limb; the norm difference does not.
+    verts, edges = icosphere(1)
+    q, r = torch.linalg.qr(torch.randn(3, 3, generator=torch.Generator().manual_seed(5), dtype=torch.float64))
+    rotation = q * torch.sign(torch.diagonal(r))
+    assert laplacian_loss(verts @ rotation.T, verts, edges).item() < 1e-14
+    assert uniform_laplacian(verts @ rotation.T, edges).sub(uniform_laplacian(verts, edges)).abs().max() > 0.1
 
 
 def test_isolated_vertex_has_zero_laplacian():

@@ -1,5 +1,9 @@
 """Uniform-Laplacian loss L_Lap (section 3.5): preserves local surface detail under deformation.
 
+The paper takes this term from 3D-CODED, whose form compares the norms of the Laplacian coordinates, L1:
+| |delta'_i| - |delta_i| |, in length units (metres). It is invariant to rotating a part of the body, so it
+does not resist articulation, only the flattening or crumpling of local detail.
+
 The uniform Laplacian coordinate of vertex i is delta_i = v_i - mean_{j in N(i)} v_j, with N(i) the vertices
 j of the edges (i, j) in `edge_index`. An isolated vertex (no edges) gets delta_i = 0. The operator is linear,
 so delta' - delta is the Laplacian of the displacement (deformed - rest), computed in one pass.
@@ -57,10 +61,10 @@ def laplacian_loss(
     edge_index: Int[Tensor, "2 E"],
     batch: Int[Tensor, " V"] | None = None,
 ) -> Float[Tensor, ""]:
-    """Mean over vertices of |delta'_i - delta_i|^2, per mesh, then the mean over meshes.
+    """Mean over vertices of | |delta'_i| - |delta_i| |, per mesh, then the mean over meshes.
 
     delta and delta' are the uniform Laplacian coordinates (see `uniform_laplacian`) of the rest and the
-    deformed mesh; a translation (indeed any uniform displacement) gives 0.
+    deformed mesh; any rigid motion, of the whole mesh or of a part far from its boundary, gives 0.
 
     Args:
         deformed: (V, 3) vertex positions after deformation (packed meshes).
@@ -69,9 +73,10 @@ def laplacian_loss(
         batch: (V,) sorted mesh id of every vertex; None for one mesh.
 
     Returns:
-        Scalar tensor, differentiable in `deformed` (and `rest`).
+        Scalar tensor (length units), differentiable in `deformed` (and `rest`).
     """
     batch, num_meshes = check_deformed_mesh(deformed, rest, edge_index, batch)
-    # delta' - delta = L(deformed) - L(rest) = L(deformed - rest): the operator is linear.
-    change = _laplacian(deformed - rest, edge_index[0].long(), edge_index[1].long())
-    return mean_per_mesh(change.square().sum(dim=1), batch, num_meshes, "vertices")
+    src, dst = edge_index[0].long(), edge_index[1].long()
+    norm_deformed = torch.linalg.vector_norm(_laplacian(deformed, src, dst), dim=1)
+    norm_rest = torch.linalg.vector_norm(_laplacian(rest, src, dst), dim=1)
+    return mean_per_mesh((norm_deformed - norm_rest).abs(), batch, num_meshes, "vertices")
