@@ -117,14 +117,30 @@ def test_ei_autoencoder_shapes_and_bottleneck():
     canonical = ae.encode(feats, h_s, batch)
     synth = ae.decode(canonical, h_t, batch)
     assert canonical.shape == (7, 3) and synth.shape == (7, 8)
-    assert (canonical < 0).any()  # the bottleneck is a bare Linear (no ReLU)
-    assert isinstance(ae.intrinsic[-1], nn.Linear) and isinstance(ae.extrinsic[-1], nn.ReLU)
+    assert (canonical < 0).any()  # the bottleneck is a bare Linear (no ReLU), then standardized per mesh
+    for mesh in (slice(0, 3), slice(3, 7)):
+        torch.testing.assert_close(canonical[mesh].mean(0), torch.zeros(3), atol=1e-5, rtol=0)
+        torch.testing.assert_close(canonical[mesh].var(0, unbiased=False), torch.ones(3), atol=1e-2, rtol=0)  # eps
+    assert (synth < 0).any()  # Y ends in a bare Linear, so it can take the signed values of X
+    assert isinstance(ae.intrinsic[-1], nn.Linear) and isinstance(ae.extrinsic[-1], nn.Linear)
+    assert isinstance(ae.canonical_norm, MeshNorm)
     assert not any(isinstance(m, MeshNorm) for m in [*ae.intrinsic, *ae.extrinsic])
-    assert sum(isinstance(m, nn.LayerNorm) for m in [*ae.intrinsic, *ae.extrinsic]) == 4
+    assert sum(isinstance(m, nn.LayerNorm) for m in [*ae.intrinsic, *ae.extrinsic]) == 3
     assert sum(isinstance(m, nn.Linear) for m in ae.intrinsic) == 2
     assert sum(isinstance(m, nn.Linear) for m in ae.extrinsic) == 3
     with pytest.raises(ValueError, match="two widths"):
         ExtrinsicIntrinsicAutoencoder(8, 6, 3, 16, (12,))
+
+
+def test_ei_autoencoder_synthesizes_features_that_vary_over_the_nodes_at_initialization():
+    # With h (d = 64) next to C (e = 10) at the default init, Y_t was almost the same at every node.
+    torch.manual_seed(5)
+    ae = ExtrinsicIntrinsicAutoencoder(local_dim=32, global_dim=64, canonical_dim=10, intrinsic_hidden=32,
+                                       extrinsic_hidden=(32, 32))
+    feats, batch = torch.randn(200, 32), torch.zeros(200, dtype=torch.long)
+    h_s, h_t = torch.rand(1, 64), torch.rand(1, 64)
+    synth = ae.decode(ae.encode(feats, h_s, batch), h_t, batch)
+    assert synth.std(0).mean() > 0.2 * feats.std(0).mean()
 
 
 def test_ei_autoencoder_uses_the_global_feature_of_the_right_mesh():

@@ -300,12 +300,16 @@ def recorded_inputs(side: dict, dtype: torch.dtype) -> GraphInputs:
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_one_mesh_encoders_match_the_batchnorm_reference(dtype):
-    """A BatchNorm-era state_dict loads strictly, and on a one-mesh batch the mesh encoder E_g (MeshNorm) computes
-    what that model computed. E_p, the EI-AE and the decoder now use LayerNorm (BatchNorm over one mesh erased the
-    target's h and position there), so their recorded outputs no longer apply and are not compared."""
+    """The mesh encoder E_g of a BatchNorm-era state_dict loads, and on a one-mesh batch E_g (MeshNorm) computes
+    what that model computed. E_p, the EI-AE and the decoder have changed since (LayerNorm, where BatchNorm over
+    one mesh erased the target's h and position; the EI-AE's standardized C and signed Y), so only E_g's
+    parameters are loaded and only its outputs compared."""
     ref = torch.load(RECORDED / "batchnorm_reference.pt")
     model = UD2ENet(REF).train()
-    model.load_state_dict(dict(zip(ref["keys"], unflatten(ref["params"], ref["param_shapes"]))), strict=True)
+    recorded = dict(zip(ref["keys"], unflatten(ref["params"], ref["param_shapes"])))
+    encoder = {k: v for k, v in recorded.items() if k.startswith("mesh_encoder.")}
+    assert encoder and all(k in model.state_dict() for k in encoder)
+    model.load_state_dict(encoder, strict=False)
     model.to(dtype)
     with torch.no_grad():
         out = model(recorded_inputs(ref["src"], dtype), recorded_inputs(ref["tgt"], dtype))

@@ -3,8 +3,9 @@
 The intrinsic encoder I maps a source node's local feature and the source's global feature to coordinates in
 the shared canonical shape, C = I(X_s + h_s); the extrinsic decoder I^-1 synthesizes, at the source's nodes, the
 features the target has there, Y_t = I^-1(C + h_t) (+ is concatenation, h broadcast to the nodes of its mesh).
-Two encoder layers (Linear + LayerNorm + ReLU, then a bare bottleneck Linear to e), three decoder layers
-(Linear + LayerNorm + ReLU each). The normalization is per node over channels (`nn.LayerNorm`), not per mesh:
+Two encoder layers (Linear + LayerNorm + ReLU, then a bare bottleneck Linear to e, standardized over the
+nodes of each mesh by a `MeshNorm`), three decoder layers (Linear + LayerNorm + ReLU, twice, then a bare
+Linear, so that Y_t can take the signed values of X_t). The normalization is per node over channels (`nn.LayerNorm`), not per mesh:
 W_h h is the same at every node of a mesh, and per-mesh statistics would subtract it, erasing h (see
 ud2e.nn.norm). `batch` only picks each node's global feature.
 
@@ -13,6 +14,7 @@ Shapes: X_s (N_s, c), h (B, d), batch (N_s,) -> C (N_s, e), Y_t (N_s, c).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -20,6 +22,7 @@ from jaxtyping import Float, Int
 from torch import Tensor, nn
 
 from ud2e.nn.encoders import mlp
+from ud2e.nn.norm import MeshNorm
 
 __all__ = ["ExtrinsicIntrinsicAutoencoder", "broadcast_global"]
 
@@ -63,8 +66,18 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
             raise ValueError(f"extrinsic_hidden must hold two widths, got {tuple(extrinsic_hidden)}")
         self.intrinsic = mlp([local_dim + global_dim, intrinsic_hidden, canonical_dim], last_plain=True,
                              norm="layer")
-        self.extrinsic = mlp([canonical_dim + global_dim, *extrinsic_hidden, local_dim], last_plain=False,
+        # C is standardized over the nodes of its mesh, so its e numbers vary across the body at unit scale
+        # next to the d numbers of h in I^-1's input (without it, Y_t was the same at every node at
+        # initialization: node std 0.004 against 0.78 for X_t).
+        self.canonical_norm = MeshNorm(canonical_dim)
+        # I^-1 ends in a plain Linear: Y_t must be able to take the signed values of X_t (a final ReLU kept it
+        # >= 0 while X_t reaches -14, so the MMD could never match them).
+        self.extrinsic = mlp([canonical_dim + global_dim, *extrinsic_hidden, local_dim], last_plain=True,
                              norm="layer")
+        with torch.no_grad():
+            # Give the e canonical inputs the same share of the first layer's output variance as the d
+            # inputs of h (default init gives each input the same weight scale, so C would have e / (e + d)).
+            self.extrinsic[0].weight[:, :canonical_dim] *= math.sqrt(global_dim / canonical_dim)
 
     def encode(
         self, feats: Float[Tensor, "N C"], global_feat: Float[Tensor, "B D"], batch: Int[Tensor, " N"]
@@ -79,7 +92,8 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
         Returns:
             (N, e).
         """
-        return self.intrinsic(torch.cat([feats, broadcast_global(global_feat, batch)], dim=1), batch)
+        canonical = self.intrinsic(torch.cat([feats, broadcast_global(global_feat, batch)], dim=1), batch)
+        return self.canonical_norm(canonical, batch)
 
     def decode(
         self, canonical: Float[Tensor, "N E"], global_feat: Float[Tensor, "B D"], batch: Int[Tensor, " N"]
