@@ -20,6 +20,7 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor, nn
 
+from ud2e.nn.gather_max import gather_max
 from ud2e.nn.norm import Norm, apply_norm, make_norm
 
 __all__ = ["EdgeConv", "neighbor_table"]
@@ -131,7 +132,7 @@ class EdgeConv(nn.Module):
             raise ValueError(
                 f"neighbors has {neighbors.shape[0]} rows but feats has {feats.shape[0]} nodes"
             )
-        messages = self.neighbor(feats)[neighbors].amax(dim=1)  # (N, K, C_out) -> (N, C_out)
+        messages = gather_max(self.neighbor(feats), neighbors)
         out = self.center(feats) + messages
         if self.norm is not None:
             out = apply_norm(self.norm, out, batch)

@@ -14,6 +14,8 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor
 
+from ud2e.nn.gather_max import gather_max
+
 __all__ = ["max_pool", "member_table"]
 
 
@@ -63,4 +65,4 @@ def max_pool(feats: Float[Tensor, "V C"], members: Int[Tensor, "M P"]) -> Float[
     Returns:
         (M, C) features of the coarser level.
     """
-    return feats[members].amax(dim=1)  # (M, P, C) -> (M, C)
+    return gather_max(feats, members)
