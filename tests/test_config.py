@@ -22,7 +22,10 @@ from ud2e.nn.model import UD2ENet, count_parameters
 
 def test_paper_weights_schedule_and_optimizer():
     config = PRESETS["paper"]
-    assert dataclasses.astuple(config.losses) == (1.0, 1.0, 0.005, 0.005, 0.005, 0.008, 0.01)
+    losses = config.losses
+    paper = (losses.chamfer, losses.cycle, losses.edge, losses.laplacian, losses.arap, losses.mmd, losses.mmd_beta)
+    assert paper == (1.0, 1.0, 0.005, 0.005, 0.005, 0.008, 0.01)
+    assert not losses.uses_spectral and not config.model.lookup  # nothing beyond the paper is on
     assert config.train.lr == 1e-3
     assert config.model.variant == "full" and len(config.model.channels) == config.geometry.levels == 4
     assert config.geometry.decimate_to == 2757

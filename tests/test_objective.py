@@ -13,11 +13,15 @@ from ud2e.config import GeometryConfig, LossWeights, TrainConfig
 from ud2e.losses.chamfer import chamfer_distance
 from ud2e.nn.model import UD2ENet
 from ud2e.objective import TERMS, compute_objective, deform
+from ud2e.mesh.spectral import laplace_beltrami_basis
 from ud2e.prepare import prepare_batch
 from ud2e.train import PhaseTracker
 
 GEOMETRY = GeometryConfig(decimate_to=1000, levels=4)
-ALL_ONE = LossWeights(chamfer=1.0, cycle=1.0, edge=1.0, laplacian=1.0, arap=1.0, mmd=1.0)
+ALL_ONE = LossWeights(chamfer=1.0, cycle=1.0, edge=1.0, laplacian=1.0, arap=1.0, mmd=1.0,
+                      orthogonality=1.0, commutativity=1.0, bijectivity=1.0)
+PAPER_TERMS = ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd")
+PAIR_TERMS = tuple(name for name in TERMS if name != "coarse")  # "coarse" needs the lookup stage
 
 
 def blob(subdivisions: int, stretch, seed: int):
@@ -31,15 +35,16 @@ def blob(subdivisions: int, stretch, seed: int):
 @pytest.fixture(scope="module")
 def pair():
     gen = torch.Generator().manual_seed(0)
-    src = prepare_batch([blob(2, (1.0, 0.6, 0.5), 0)], GEOMETRY, generator=gen, network_prepare=UD2ENet.prepare)
-    tgt = prepare_batch([blob(3, (0.7, 0.9, 0.4), 1)], GEOMETRY, generator=gen, network_prepare=UD2ENet.prepare)
+    meshes = [blob(2, (1.0, 0.6, 0.5), 0), blob(3, (0.7, 0.9, 0.4), 1)]
+    src, tgt = (prepare_batch([m], GEOMETRY, generator=gen, network_prepare=UD2ENet.prepare,
+                              spectral=[laplace_beltrami_basis(*m, k=GEOMETRY.spectral_k)]) for m in meshes)
     return src, tgt
 
 
-def deforming_model(variant: str = "full") -> UD2ENet:
+def deforming_model(variant: str = "full", lookup: bool = False) -> UD2ENet:
     """A network whose heads are nudged off the identity, so every term is non-zero."""
     torch.manual_seed(0)
-    model = UD2ENet(dataclasses.replace(TINY_MODEL, variant=variant))
+    model = UD2ENet(dataclasses.replace(TINY_MODEL, variant=variant, lookup=lookup))
     with torch.no_grad():
         for head in (model.decoder.rotation_head[-1], model.decoder.translation_head[-1]):
             head.weight.copy_(0.1 * torch.randn(head.weight.shape))
@@ -60,17 +65,37 @@ def terms_of(output, pair, weights, phase="cycle"):
 def test_every_term_is_named_and_non_zero(output, pair):
     terms = terms_of(output, pair, ALL_ONE)
     assert set(terms) == {*TERMS, "total"}
-    assert all(terms[name] > 0 for name in TERMS), terms
+    assert all(terms[name] > 0 for name in PAIR_TERMS), terms
+    assert terms["coarse"] == 0.0  # no lookup stage, no coarse prediction
 
 
-@pytest.mark.parametrize("name", TERMS)
+@pytest.mark.parametrize("name", PAIR_TERMS)
 def test_each_weight_alone_gives_its_own_term(output, pair, name):
     reference = terms_of(output, pair, ALL_ONE)
     alone = LossWeights(**{n: float(n == name) for n in TERMS})
     assert terms_of(output, pair, alone)["total"] == pytest.approx(reference[name], rel=1e-6)
 
 
-@pytest.mark.parametrize("name", TERMS)
+def test_the_coarse_weight_adds_the_paper_terms_of_the_coarse_prediction(pair):
+    src, tgt = pair
+    model = deforming_model(lookup=True)
+    with torch.no_grad():
+        for head in (model.refiner.decoder.rotation_head[-1], model.refiner.decoder.translation_head[-1]):
+            head.weight.copy_(0.1 * torch.randn(head.weight.shape))
+        out = model(src.inputs, tgt.inputs)
+    assert out.coarse_st is not None and not torch.equal(out.coarse_st.trans, out.transforms_st.trans)
+    weights = LossWeights(coarse=0.0)
+    without = terms_of(out, pair, weights)
+    with_coarse = terms_of(out, pair, dataclasses.replace(weights, coarse=2.0))
+    # The coarse total is the paper's terms (no MMD) of the coarse transforms, as if they were the output.
+    as_output = out._replace(transforms_st=out.coarse_st, transforms_ts=out.coarse_ts, coarse_st=None, coarse_ts=None)
+    expected = terms_of(as_output, pair, dataclasses.replace(weights, mmd=0.0))["total"]
+    assert with_coarse["coarse"] == pytest.approx(expected, rel=1e-6)
+    assert with_coarse["total"] - without["total"] == pytest.approx(2.0 * expected, rel=1e-4)
+    assert without["coarse"] == 0.0 and without["chamfer"] == with_coarse["chamfer"]
+
+
+@pytest.mark.parametrize("name", PAIR_TERMS)
 def test_a_changed_weight_changes_only_its_contribution(output, pair, name):
     reference = terms_of(output, pair, ALL_ONE)
     changed = terms_of(output, pair, dataclasses.replace(ALL_ONE, **{name: 3.0}))
@@ -128,6 +153,23 @@ def test_ge_variant_has_no_mmd(pair):
     assert terms["total"] == pytest.approx(sum(terms[k] for k in TERMS), rel=1e-6)
 
 
+def test_with_the_functional_map_terms_off_the_total_is_the_papers_bit_for_bit(output, pair):
+    weights = LossWeights()
+    assert not weights.uses_spectral  # the default objective is the paper's
+    terms = compute_objective(output, *pair, weights)
+    paper = (weights.chamfer * terms["chamfer"] + weights.cycle * terms["cycle"] + weights.edge * terms["edge"]
+             + weights.laplacian * terms["laplacian"] + weights.arap * terms["arap"] + weights.mmd * terms["mmd"])
+    assert torch.equal(terms["total"], paper)
+    assert all(float(terms[name]) == 0.0 for name in set(TERMS) - set(PAPER_TERMS))
+
+
+def test_the_functional_map_terms_need_spectral_samples(output, pair):
+    src, tgt = pair
+    bare = dataclasses.replace(src, spectral=None)
+    with pytest.raises(ValueError, match="spectral samples"):
+        compute_objective(output, bare, tgt, LossWeights(commutativity=1.0))
+
+
 @pytest.mark.parametrize("train_mode", [True, False])
 def test_identity_network_at_initialization(pair, train_mode):
     src, tgt = pair
@@ -136,7 +178,7 @@ def test_identity_network_at_initialization(pair, train_mode):
         out = UD2ENet(TINY_MODEL).train(train_mode)(src.inputs, tgt.inputs)
     terms = terms_of(out, pair, LossWeights())
     for name in ("cycle", "edge", "laplacian", "arap"):
-        assert terms[name] == pytest.approx(0.0, abs=1e-10), name
+        assert terms[name] == pytest.approx(0.0, abs=1e-6), name  # L1 of float32 rounding
     undeformed = 0.5 * float(chamfer_distance(src.verts, tgt.verts) + chamfer_distance(tgt.verts, src.verts))
     assert terms["chamfer"] == pytest.approx(undeformed, rel=1e-5)
     assert terms["mmd"] > 0  # the features are not aligned yet

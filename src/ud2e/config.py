@@ -37,6 +37,8 @@ class ModelConfig:
         head_hidden: hidden width of the rotation and translation MLP heads.
         in_channels: per-vertex input features (xyz).
         variant: "full" (EI-AE) or "ge" (global embedding baseline: X_s concatenated with h_t).
+        lookup: add the target lookup stage after the paper's decoder (ud2e.nn.lookup; beyond the paper):
+            every source node attends to the target's nodes and a second decoder refines its transform.
     """
 
     channels: tuple[int, ...] = (64, 128, 256, 512)
@@ -48,6 +50,7 @@ class ModelConfig:
     head_hidden: int = 128
     in_channels: int = 3
     variant: Variant = "full"
+    lookup: bool = False
 
     def __post_init__(self) -> None:
         if self.variant not in get_args(Variant):
@@ -62,7 +65,17 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class LossWeights:
-    """Weights of the objective (section 3.5 and 4.2 of the paper)."""
+    """Weights of the objective (section 3.5 and 4.2 of the paper), and of the terms beyond it.
+
+    Attributes:
+        chamfer, cycle, edge, laplacian, arap, mmd: the paper's weights; mmd_beta its MMD bound.
+        orthogonality, commutativity, bijectivity: the label-free functional-map terms on the map the
+            deformation induces (ud2e.losses.functional_map); 0 (the default) is the paper's objective.
+        fmap_temperature: the soft map's temperature in units of the typical sample spacing
+            (tau = fmap_temperature^2 * area / samples).
+        coarse: with the lookup stage (`ModelConfig.lookup`), the weight of the same objective (without MMD)
+            on the paper decoder's own prediction before refinement (deep supervision); no effect otherwise.
+    """
 
     chamfer: float = 1.0
     cycle: float = 1.0
@@ -71,28 +84,52 @@ class LossWeights:
     arap: float = 0.005
     mmd: float = 0.008
     mmd_beta: float = 0.01
+    orthogonality: float = 0.0
+    commutativity: float = 0.0
+    bijectivity: float = 0.0
+    fmap_temperature: float = 1.0
+    coarse: float = 0.5
+
+    @property
+    def uses_spectral(self) -> bool:
+        """Whether any functional-map term is on (then every training mesh needs its eigenbasis)."""
+        return self.orthogonality > 0 or self.commutativity > 0 or self.bijectivity > 0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"LossWeights.{f.name} must be a finite number >= 0, got {value!r}")
+        if self.fmap_temperature <= 0:
+            raise ValueError(f"LossWeights.fmap_temperature must be > 0, got {self.fmap_temperature!r}")
 
 
 @dataclass(frozen=True)
 class GeometryConfig:
-    """How inputs are turned into hierarchies and control nodes."""
+    """How inputs are turned into hierarchies and control nodes.
+
+    Attributes:
+        decimate_to: vertices of the decimated mesh the network sees.
+        levels: mesh hierarchy levels (the coarsest is the deformation graph).
+        assignment: control nodes of a vertex: "trace" (trace and propagation) or "knn" (the ablation).
+        knn_anchors: k of the kNN assignment.
+        spectral_k: Laplace-Beltrami eigenfunctions per training mesh for the functional-map terms (only
+            computed when one of their weights is > 0).
+        spectral_samples: farthest-point samples per mesh on which those terms compare the two shapes.
+    """
 
     decimate_to: int = 2757
     levels: int = 4
     assignment: Assignment = "trace"
     knn_anchors: int = 7
+    spectral_k: int = 30
+    spectral_samples: int = 300
 
     def __post_init__(self) -> None:
         if self.assignment not in get_args(Assignment):
             choices = get_args(Assignment)
             raise ValueError(f"GeometryConfig.assignment must be one of {choices}, got {self.assignment!r}")
-        _check_positive(self, "decimate_to", "levels", "knn_anchors")
+        _check_positive(self, "decimate_to", "levels", "knn_anchors", "spectral_k", "spectral_samples")
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ Shapes: packed source and target batches (see ud2e.prepare); every term is a sca
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Literal
 
 import torch
@@ -24,12 +25,20 @@ from ud2e.losses.arap import arap_loss
 from ud2e.losses.chamfer import chamfer_distance
 from ud2e.losses.cycle import cycle_consistency_loss
 from ud2e.losses.edge import edge_length_loss
+from ud2e.losses.functional_map import (
+    bijectivity_loss,
+    commutativity_loss,
+    induced_functional_map,
+    orthogonality_loss,
+)
 from ud2e.losses.laplacian import laplacian_loss
 from ud2e.losses.mmd import bounded_mmd_loss
 from ud2e.prepare import PreparedBatch
 
 Phase = Literal["cycle", "chamfer"]
-TERMS = ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd")
+TERMS = ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd", "orthogonality", "commutativity", "bijectivity",
+         "coarse")
+FMAP_TERMS = ("orthogonality", "commutativity", "bijectivity")
 
 
 def _validate_phase(phase: str) -> Phase:
@@ -63,6 +72,18 @@ def carry_back(points: Tensor, points_batch: Tensor, onto: PreparedBatch, transf
     return apply_embedded_deformation(points, onto.nodes, transforms.rot, transforms.trans, anchors)
 
 
+def induced_maps(deformed: Tensor, src: PreparedBatch, tgt: PreparedBatch, temperature: float) -> list[Tensor]:
+    """C_ts of every pair: the functional map induced by the deformed source on the target (see
+    ud2e.losses.functional_map); the soft map's temperature is in units of the target's sample spacing."""
+    if src.spectral is None or tgt.spectral is None:
+        raise ValueError("the functional-map terms need prepared batches with spectral samples")
+    maps = []
+    for s, t in zip(src.spectral, tgt.spectral):
+        tau = temperature**2 * t.spacing2
+        maps.append(induced_functional_map(deformed[s.index], tgt.verts[t.index], s.pinv, t.evecs, tau))
+    return maps
+
+
 def _direction_terms(
     src: PreparedBatch,
     tgt: PreparedBatch,
@@ -86,6 +107,15 @@ def _direction_terms(
         terms["cycle"] = cycle_consistency_loss(src.verts, cycled, src.batch)
     else:
         terms["cycle"] = zero
+    terms["orthogonality"] = terms["commutativity"] = zero
+    maps = None
+    if weights.uses_spectral:
+        maps = induced_maps(deformed, src, tgt, weights.fmap_temperature)
+        terms["orthogonality"] = torch.stack([orthogonality_loss(c) for c in maps]).mean()
+        terms["commutativity"] = torch.stack([
+            commutativity_loss(c, s.evals, t.evals) for c, s, t in zip(maps, src.spectral, tgt.spectral)
+        ]).mean()
+    terms["maps"] = maps
     if synth_tgt is not None and weights.mmd > 0:
         terms["mmd"] = bounded_mmd_loss(
             feats_tgt, synth_tgt, tgt.node_batch, src.node_batch, beta=weights.mmd_beta
@@ -113,19 +143,36 @@ def compute_objective(
         phase: "cycle" (Chamfer + cycle consistency) or "chamfer" (Chamfer alone).
 
     Returns:
-        {"chamfer", "cycle", "edge", "laplacian", "arap", "mmd", "total"}: scalar tensors.
+        Every name of TERMS and "total": scalar tensors. "coarse" is the total of the paper decoder's own
+        prediction when the network has the lookup stage (weighted by `weights.coarse`), else 0.
     """
     phase = _validate_phase(phase)
-    st = _direction_terms(
-        src, tgt, output.transforms_st, output.transforms_ts, output.feats_t, output.synth_t,
-        weights, phase,
-    )
-    ts = _direction_terms(
-        tgt, src, output.transforms_ts, output.transforms_st, output.feats_s, output.synth_s,
-        weights, phase,
-    )
-    terms = {name: 0.5 * (st[name] + ts[name]) for name in TERMS}
-    terms["total"] = (
+    terms = _weighted_terms(output, output.transforms_st, output.transforms_ts, src, tgt, weights, phase)
+    terms["coarse"] = terms["total"].new_zeros(())
+    if output.coarse_st is not None and weights.coarse > 0:
+        # Deep supervision of the lookup stage's input: the paper decoder's own prediction is held to the
+        # paper's terms too (no MMD, which does not depend on the transforms), so it stays a deformation
+        # that decoding a global feature alone can use.
+        paper_only = dataclasses.replace(weights, mmd=0.0, orthogonality=0.0, commutativity=0.0, bijectivity=0.0)
+        coarse = _weighted_terms(output, output.coarse_st, output.coarse_ts, src, tgt, paper_only, phase)
+        terms["coarse"] = coarse["total"]
+        terms["total"] = terms["total"] + weights.coarse * coarse["total"]
+    return terms
+
+
+def _weighted_terms(output, forward_tf, backward_tf, src: PreparedBatch, tgt: PreparedBatch,
+                    weights: LossWeights, phase: Phase) -> dict[str, Tensor]:
+    """Every term of one pair of deformations (s -> t and t -> s), averaged over the two, and their total."""
+    st = _direction_terms(src, tgt, forward_tf, backward_tf, output.feats_t, output.synth_t, weights, phase)
+    ts = _direction_terms(tgt, src, backward_tf, forward_tf, output.feats_s, output.synth_s, weights, phase)
+    st_maps, ts_maps = st.pop("maps"), ts.pop("maps")
+    st["bijectivity"] = ts["bijectivity"] = st["chamfer"].new_zeros(())
+    if weights.bijectivity > 0:
+        # C_ts of the forward deformation times C_st of the backward one: the identity for inverse maps.
+        st["bijectivity"] = torch.stack([bijectivity_loss(a, b) for a, b in zip(st_maps, ts_maps)]).mean()
+        ts["bijectivity"] = torch.stack([bijectivity_loss(b, a) for a, b in zip(st_maps, ts_maps)]).mean()
+    terms = {name: 0.5 * (st[name] + ts[name]) for name in TERMS if name != "coarse"}
+    total = (
         weights.chamfer * terms["chamfer"]
         + weights.cycle * terms["cycle"]
         + weights.edge * terms["edge"]
@@ -133,4 +180,9 @@ def compute_objective(
         + weights.arap * terms["arap"]
         + weights.mmd * terms["mmd"]
     )
+    if weights.uses_spectral:
+        # Added only when on, so that with the terms off the total is the paper's, bit for bit.
+        for name in FMAP_TERMS:
+            total = total + getattr(weights, name) * terms[name]
+    terms["total"] = total
     return terms

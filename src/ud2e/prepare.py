@@ -10,8 +10,9 @@ Shapes: a batch of B meshes is packed: `verts (V, 3)`, `batch (V,)`, graph nodes
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -21,6 +22,60 @@ from ud2e.config import GeometryConfig
 from ud2e.deform.assignment import Anchors, knn_anchors, trace_propagation_anchors
 from ud2e.mesh.graph import knn_edge_index, mesh_edge_index
 from ud2e.mesh.hierarchy import MeshHierarchy, build_hierarchy
+from ud2e.mesh.spectral import SpectralBasis, farthest_point_samples
+
+
+class SpectralSamples(NamedTuple):
+    """What the functional-map terms read of one mesh: its eigenbasis at a few well-spread vertices.
+
+    Attributes:
+        index: (S,) vertex indices of the samples, offset into the packed batch's vertices.
+        evecs: (S, k) eigenfunctions at the samples.
+        pinv: (k, S) pseudo-inverse of `evecs` (a constant of the mesh, computed once here).
+        evals: (k,) eigenvalues of the unit-area mesh.
+        spacing2: squared typical distance between neighbouring samples (mesh area / S), the unit of the
+            soft map's temperature.
+    """
+
+    index: Tensor
+    evecs: Tensor
+    pinv: Tensor
+    evals: Tensor
+    spacing2: float
+
+    def to(self, device: torch.device | str) -> "SpectralSamples":
+        return SpectralSamples(self.index.to(device), self.evecs.to(device), self.pinv.to(device),
+                               self.evals.to(device), self.spacing2)
+
+
+@torch.no_grad()
+def spectral_samples(
+    verts: np.ndarray, faces: np.ndarray, basis: SpectralBasis, count: int, offset: int = 0
+) -> SpectralSamples:
+    """Sample `count` vertices by farthest-point sampling and read the basis there.
+
+    Args:
+        verts: (V, 3) the mesh's vertices (the ones the basis was computed on).
+        faces: (F, 3) its faces (for the area behind the temperature unit).
+        basis: its `laplace_beltrami_basis`.
+        count: number of samples.
+        offset: the mesh's first vertex in a packed batch.
+    """
+    index = farthest_point_samples(verts, count)
+    evecs = torch.as_tensor(basis.evecs[index], dtype=torch.float32)
+    verts = np.asarray(verts, dtype=np.float64)
+    if len(faces):
+        tri = verts[np.asarray(faces)]
+        area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+    else:
+        area = float(np.prod(np.ptp(verts, axis=0)[:2]))
+    return SpectralSamples(
+        index=torch.as_tensor(index + offset, dtype=torch.long),
+        evecs=evecs,
+        pinv=torch.linalg.pinv(evecs.double()).float(),
+        evals=torch.as_tensor(basis.evals, dtype=torch.float32),
+        spacing2=area / len(index),
+    )
 
 
 @dataclass(frozen=True)
@@ -36,6 +91,7 @@ class PreparedBatch:
         anchors: control nodes and skinning weights of every vertex.
         inputs: the network's per-level tables (from `UD2ENet.prepare`), or None.
         num_graphs: B.
+        spectral: per mesh, its eigenbasis at sample vertices (for the functional-map terms), or None.
     """
 
     verts: Tensor
@@ -46,6 +102,7 @@ class PreparedBatch:
     anchors: Anchors
     inputs: object
     num_graphs: int
+    spectral: tuple[SpectralSamples, ...] | None = None
 
     @property
     def nodes(self) -> Tensor:
@@ -72,6 +129,7 @@ class PreparedBatch:
             anchors=Anchors(*(t.to(device) for t in self.anchors)),
             inputs=move(self.inputs),
             num_graphs=self.num_graphs,
+            spectral=None if self.spectral is None else tuple(s.to(device) for s in self.spectral),
         )
 
 
@@ -111,6 +169,7 @@ def prepare_batch(
     *,
     generator: torch.Generator | None = None,
     network_prepare: Callable[[MeshHierarchy], object] | None = None,
+    spectral: Sequence[SpectralBasis] | None = None,
 ) -> PreparedBatch:
     """Build hierarchy, control nodes and network tables for already decimated, normalized meshes.
 
@@ -119,6 +178,8 @@ def prepare_batch(
         geometry: number of levels and the node-to-vertex assignment ("trace" or "knn").
         generator: seeds the randomized Graclus, so a hierarchy can be rebuilt exactly.
         network_prepare: `UD2ENet.prepare`, to build the network's neighbour tables here (in the worker).
+        spectral: the eigenbasis of every mesh (`laplace_beltrami_basis` of its vertices), to sample
+            `geometry.spectral_samples` vertices of each for the functional-map terms; None: none.
     """
     verts, edge_index, batch = pack_meshes(meshes)
     hierarchy = build_hierarchy(verts, edge_index, levels=geometry.levels, batch=batch, generator=generator)
@@ -134,6 +195,15 @@ def prepare_batch(
     else:
         raise ValueError(f"assignment must be 'trace' or 'knn', got {geometry.assignment!r}")
     inputs = network_prepare(hierarchy) if network_prepare is not None else None
+    samples = None
+    if spectral is not None:
+        if len(spectral) != len(meshes):
+            raise ValueError(f"spectral holds {len(spectral)} bases for {len(meshes)} meshes")
+        offsets = np.cumsum([0] + [len(v) for v, _ in meshes])
+        samples = tuple(
+            spectral_samples(v, f, basis, geometry.spectral_samples, int(offset))
+            for (v, f), basis, offset in zip(meshes, spectral, offsets)
+        )
     return PreparedBatch(
         verts=verts,
         batch=batch,
@@ -143,4 +213,5 @@ def prepare_batch(
         anchors=anchors,
         inputs=inputs,
         num_graphs=len(meshes),
+        spectral=samples,
     )

@@ -310,7 +310,8 @@ def train(
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
 
     stream = PairStream(dataset, config.geometry, seed=tc.seed, rank=rank, world_size=world,
-                        network_prepare=UD2ENet.prepare, yaw_deg=tc.yaw_deg)
+                        network_prepare=UD2ENet.prepare, yaw_deg=tc.yaw_deg,
+                        spectral=config.losses.uses_spectral)
     pps = tc.pairs_per_step
     loader = DataLoader(
         stream,

@@ -7,12 +7,13 @@ centred source).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from ud2e.config import RunConfig
+from ud2e.config import LossWeights, RunConfig
 from ud2e.data.shape import correspondence_pairs
 from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.metrics import deformation_error, projection_error
@@ -66,6 +67,12 @@ class ValidationSet:
         return cls(pairs=tuple(pairs), config=config)
 
 
+def paper_terms(weights: LossWeights) -> LossWeights:
+    """The weights without the functional-map terms: validation pairs carry no eigenbasis, and their
+    loss rows are the paper's terms (the correspondence errors are what judges a run)."""
+    return dataclasses.replace(weights, orthogonality=0.0, commutativity=0.0, bijectivity=0.0)
+
+
 @torch.no_grad()
 def validate(model: UD2ENet, val: ValidationSet) -> dict[str, float]:
     """Mean loss terms and full-resolution correspondence errors over the validation pairs."""
@@ -75,7 +82,7 @@ def validate(model: UD2ENet, val: ValidationSet) -> dict[str, float]:
     for pair in val.pairs:
         src, tgt = pair.src.prepared.to(device), pair.tgt.prepared.to(device)
         output = model(src.inputs, tgt.inputs)
-        terms = compute_objective(output, src, tgt, val.config.losses, phase="cycle")
+        terms = compute_objective(output, src, tgt, paper_terms(val.config.losses), phase="cycle")
         anchors = full_resolution_source_anchors(pair.src)
         transforms = type(output.transforms_st)(*(t.cpu() for t in output.transforms_st))
         deformed = deform_full_resolution(pair.src, pair.tgt.center, transforms, anchors).numpy().astype(np.float64)

@@ -59,3 +59,16 @@ def test_yaw_augmentation_turns_only_the_target_within_range(data):
 def test_bad_yaw_is_refused(data):
     with pytest.raises(ValueError, match="yaw_deg must be in"):
         PairStream(data, GEOMETRY, yaw_deg=-1.0)
+
+
+def test_spectral_items_carry_the_basis_at_their_samples_and_nothing_else_changes(data):
+    plain, spectral = PairStream(data, GEOMETRY, seed=2), PairStream(data, GEOMETRY, seed=2, spectral=True)
+    for i in range(2):
+        (s0, t0), (s1, t1) = plain[i], spectral[i]
+        assert s0.spectral is None and len(s1.spectral) == 1
+        assert torch.equal(s0.verts, s1.verts) and torch.equal(t0.hierarchy.clusters[0], t1.hierarchy.clusters[0])
+        samples = s1.spectral[0]
+        basis = spectral.basis(spectral.pair(i)[0])
+        assert samples.index.shape == (GEOMETRY.spectral_samples,) and int(samples.index.max()) < len(s1.verts)
+        np.testing.assert_array_equal(samples.evecs.numpy(), basis.evecs[samples.index.numpy()])
+        torch.testing.assert_close(samples.pinv @ samples.evecs, torch.eye(GEOMETRY.spectral_k), atol=1e-4, rtol=0)

@@ -18,6 +18,7 @@ from torch.utils.data import Dataset
 
 from ud2e.config import GeometryConfig
 from ud2e.mesh.decimate import decimate_mesh
+from ud2e.mesh.spectral import SpectralBasis, laplace_beltrami_basis
 from ud2e.prepare import PreparedBatch, prepare_batch
 
 
@@ -45,6 +46,8 @@ class PairStream(Dataset):
         length: nominal number of pairs (the loader's sampler picks which pair numbers are read).
         cache_meshes: decimated training meshes kept per process (decimating on every read is slow).
         yaw_deg: rotate each target about the vertical axis by a uniform angle in [-yaw_deg, yaw_deg].
+        spectral: also give every mesh its Laplace-Beltrami eigenbasis (`geometry.spectral_k` functions,
+            cached with the mesh) for the functional-map terms.
     """
 
     def __init__(
@@ -60,6 +63,7 @@ class PairStream(Dataset):
         length: int = 1 << 40,
         cache_meshes: int = 64,
         yaw_deg: float = 0.0,
+        spectral: bool = False,
     ) -> None:
         if not 0.0 <= yaw_deg <= 180.0:
             raise ValueError(f"yaw_deg must be in [0, 180], got {yaw_deg!r}")
@@ -77,7 +81,8 @@ class PairStream(Dataset):
         self.scale = float(getattr(dataset, "scale_to_metres", 1.0) or 1.0)
         self.cache_meshes = cache_meshes
         self.yaw_deg = float(yaw_deg)
-        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self.spectral = spectral
+        self._cache: OrderedDict[int, tuple] = OrderedDict()
 
     def __len__(self) -> int:
         return self.length
@@ -97,10 +102,19 @@ class PairStream(Dataset):
 
     def mesh(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The training mesh of dataset shape `index` (cached; a pure function of the shape)."""
+        return self._entry(index)[:2]
+
+    def basis(self, index: int) -> SpectralBasis:
+        """The eigenbasis of the training mesh of shape `index` (cached with it)."""
+        return self._entry(index)[2]
+
+    def _entry(self, index: int) -> tuple:
         if index in self._cache:
             self._cache.move_to_end(index)
             return self._cache[index]
-        mesh = training_mesh(self.dataset[index], self.geometry, self.scale)
+        verts, faces = training_mesh(self.dataset[index], self.geometry, self.scale)
+        basis = laplace_beltrami_basis(verts, faces, self.geometry.spectral_k) if self.spectral else None
+        mesh = (verts, faces, basis)
         if self.cache_meshes > 0:
             self._cache[index] = mesh
             if len(self._cache) > self.cache_meshes:
@@ -112,10 +126,12 @@ class PairStream(Dataset):
         gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, self.rank, i, 1]).integers(2**62)))
         out = []
         for index, angle in ((s, 0.0), (t, self.yaw(i))):
-            verts, faces = self.mesh(index)
+            verts, faces, basis = self._entry(index)
             if angle != 0.0:
                 verts = verts @ yaw_rotation(angle).T.astype(verts.dtype)
-            out.append(prepare_batch([(verts, faces)], self.geometry, generator=gen, network_prepare=self.network_prepare))
+            out.append(prepare_batch([(verts, faces)], self.geometry, generator=gen,
+                                     network_prepare=self.network_prepare,
+                                     spectral=None if basis is None else [basis]))
         return out[0], out[1]
 
 

@@ -30,6 +30,7 @@ from ud2e.nn.deformation_decoder import DeformationDecoder
 from ud2e.nn.edge_conv import neighbor_table
 from ud2e.nn.ei_autoencoder import ExtrinsicIntrinsicAutoencoder, broadcast_global
 from ud2e.nn.encoders import GlobalEncoder, MeshEncoder
+from ud2e.nn.lookup import LookupRefiner
 from ud2e.nn.pooling import member_table
 
 __all__ = ["DecodeOutput", "Encoding", "GraphInputs", "ModelOutput", "UD2ENet", "count_parameters"]
@@ -45,6 +46,7 @@ class GraphInputs(NamedTuple):
         batches: L vectors, `batches[l]` (V_l,) sorted mesh id of every level-l vertex (for the normalization);
             the last is `graph_batch`.
         graph_members: (B, P) nodes of each mesh, for the global max pool.
+        positions: (N, 3) deformation-graph node positions (read by the lookup stage), or None.
     """
 
     feats: Tensor
@@ -52,6 +54,7 @@ class GraphInputs(NamedTuple):
     members: tuple[Tensor, ...]
     batches: tuple[Tensor, ...]
     graph_members: Tensor
+    positions: Tensor | None = None
 
     @property
     def num_graphs(self) -> int:
@@ -70,6 +73,7 @@ class GraphInputs(NamedTuple):
             tuple(t.to(device) for t in self.members),
             tuple(t.to(device) for t in self.batches),
             self.graph_members.to(device),
+            None if self.positions is None else self.positions.to(device),
         )
 
 
@@ -81,20 +85,26 @@ class Encoding(NamedTuple):
         global_feat: h (B, d) one global feature per mesh.
         batch: (N,) mesh id of every node.
         neighbors: (N, K) neighbour table of the deformation graph (the decoder runs on it).
+        positions: (N, 3) node positions, or None when the inputs carry none.
     """
 
     feats: Tensor
     global_feat: Tensor
     batch: Tensor
     neighbors: Tensor
+    positions: Tensor | None = None
 
 
 class DecodeOutput(NamedTuple):
-    """One direction: transforms of the source nodes, and the EI-AE's C and Y (None for GE)."""
+    """One direction: transforms of the source nodes, and the EI-AE's C and Y (None for GE).
+
+    With the lookup stage, `transforms` are the refined ones and `coarse` the paper decoder's (else None).
+    """
 
     transforms: NodeTransforms
     canonical: Tensor | None
     synth: Tensor | None
+    coarse: NodeTransforms | None = None
 
 
 class ModelOutput(NamedTuple):
@@ -109,6 +119,7 @@ class ModelOutput(NamedTuple):
         synth_t: Y_t (N_s, c), target features synthesized on the source nodes (GE: None).
         synth_s: Y_s (N_t, c), source features on the target nodes (reverse direction; else None).
         canonical_s, canonical_t: C_s (N_s, e), C_t (N_t, e) (GE: None).
+        coarse_st, coarse_ts: with the lookup stage, the paper decoder's transforms before refinement.
     """
 
     transforms_st: NodeTransforms
@@ -123,6 +134,8 @@ class ModelOutput(NamedTuple):
     synth_s: Tensor | None
     canonical_s: Tensor | None
     canonical_t: Tensor | None
+    coarse_st: NodeTransforms | None = None
+    coarse_ts: NodeTransforms | None = None
 
 
 def _validate_variant(variant: str) -> Variant:
@@ -167,6 +180,11 @@ class UD2ENet(nn.Module):
             self.ei_ae = None
             embedding_dim = c + d
         self.decoder = DeformationDecoder(embedding_dim, config.decoder_channels, config.head_hidden)
+        self.refiner: LookupRefiner | None = None
+        if config.lookup:
+            if self.variant != "full":
+                raise ValueError("the lookup stage reads the EI-AE's canonical shape: it needs variant 'full'")
+            self.refiner = LookupRefiner(c, config.decoder_channels, config.head_hidden)
 
     @staticmethod
     @torch.no_grad()
@@ -202,7 +220,8 @@ class UD2ENet(nn.Module):
             for level, n in zip(levels, sizes)
         )
         graph_members = member_table(batches[-1], hierarchy.num_graphs)
-        return GraphInputs(feats.to(dtype), neighbors, tuple(members), batches, graph_members)
+        positions = levels[-1].verts.to(dtype)
+        return GraphInputs(feats.to(dtype), neighbors, tuple(members), batches, graph_members, positions)
 
     def encode(self, inputs: GraphInputs) -> Encoding:
         """E_g then E_p on one side.
@@ -219,7 +238,7 @@ class UD2ENet(nn.Module):
             )
         feats = self.mesh_encoder(inputs.feats, inputs.neighbors, inputs.members, inputs.batches)
         global_feat = self.global_encoder(feats, inputs.graph_members, inputs.graph_batch)
-        return Encoding(feats, global_feat, inputs.graph_batch, inputs.neighbors[-1])
+        return Encoding(feats, global_feat, inputs.graph_batch, inputs.neighbors[-1], inputs.positions)
 
     def canonical(self, enc: Encoding) -> Float[Tensor, "N E"]:
         """C = I(X + h) of one side (variant "full" only).
@@ -241,14 +260,18 @@ class UD2ENet(nn.Module):
         tgt_enc: Encoding | None = None,
         *,
         src_canonical: Float[Tensor, "N E"] | None = None,
+        tgt_canonical: Float[Tensor, "M E"] | None = None,
     ) -> DecodeOutput:
         """Node transforms deforming each source mesh onto its target (pair i: source i, target i).
 
         Args:
             src_enc: source encoding.
             tgt_global: h_t (B, d); None to take it from `tgt_enc`.
-            tgt_enc: target encoding, optional: supplies h_t, and its pair count is checked.
+            tgt_enc: target encoding, optional: supplies h_t, and its pair count is checked. With the lookup
+                stage it is what the source nodes look at; without it only the coarse (paper) prediction is
+                made (decoding a global feature alone, as pose transfer and interpolation do).
             src_canonical: C_s when already computed (e.g. by `forward`), else computed here.
+            tgt_canonical: C_t likewise (lookup stage only).
 
         Returns:
             DecodeOutput: transforms (rot (N_s, 3, 3), trans (N_s, 3)), C_s and Y_t (None for GE).
@@ -269,7 +292,18 @@ class UD2ENet(nn.Module):
             synth = self.ei_ae.decode(canonical, tgt_global, src_enc.batch)
             embedding = torch.cat([src_enc.feats, synth], dim=1)
         rot, trans = self.decoder(embedding, src_enc.neighbors, src_enc.batch)
-        return DecodeOutput(NodeTransforms(rot, trans), canonical, synth)
+        transforms = NodeTransforms(rot, trans)
+        if self.refiner is None or tgt_enc is None:
+            return DecodeOutput(transforms, canonical, synth)
+        if src_enc.positions is None or tgt_enc.positions is None:
+            raise ValueError("the lookup stage needs node positions in the inputs (UD2ENet.prepare adds them)")
+        if tgt_canonical is None:
+            tgt_canonical = self.canonical(tgt_enc)
+        refined = self.refiner(
+            src_enc.feats, synth, canonical, src_enc.positions, src_enc.batch, src_enc.neighbors, transforms,
+            tgt_enc.feats, tgt_canonical, tgt_enc.positions, tgt_enc.batch,
+        )
+        return DecodeOutput(refined, canonical, synth, coarse=transforms)
 
     def forward(self, src_inputs: GraphInputs, tgt_inputs: GraphInputs, *, both_directions: bool = True) -> ModelOutput:
         """Encode both sides once (shared weights), decode s -> t and, if asked, t -> s.
@@ -290,8 +324,8 @@ class UD2ENet(nn.Module):
         c_s = c_t = None
         if self.ei_ae is not None:
             c_s, c_t = self.canonical(src), self.canonical(tgt)
-        st = self.decode(src, tgt.global_feat, src_canonical=c_s)
-        ts = self.decode(tgt, src.global_feat, src_canonical=c_t) if both_directions else None
+        st = self.decode(src, tgt.global_feat, tgt, src_canonical=c_s, tgt_canonical=c_t)
+        ts = self.decode(tgt, src.global_feat, src, src_canonical=c_t, tgt_canonical=c_s) if both_directions else None
         return ModelOutput(
             transforms_st=st.transforms,
             transforms_ts=None if ts is None else ts.transforms,
@@ -305,4 +339,6 @@ class UD2ENet(nn.Module):
             synth_s=None if ts is None else ts.synth,
             canonical_s=c_s,
             canonical_t=c_t,
+            coarse_st=st.coarse,
+            coarse_ts=None if ts is None else ts.coarse,
         )

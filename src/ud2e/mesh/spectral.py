@@ -1,0 +1,108 @@
+"""Laplace-Beltrami eigenbasis of a mesh or point cloud, and well-spread sample points on it.
+
+The operator is the intrinsic-Delaunay cotangent Laplacian with a lumped mass matrix of `robust-laplacian`
+(Sharp and Crane 2020), which stays well defined on non-manifold meshes and point clouds. The generalized
+problem L phi = lambda M phi is solved by scipy's `eigsh` in shift-invert mode around a small negative shift.
+The mesh is scaled to unit total area first, so eigenvalues compare across shapes of any size and units,
+and the eigenvectors are M-orthonormal with M summing to 1 (entries of order 1).
+
+Shapes: verts (V, 3), faces (F, 3) -> SpectralBasis(evecs (V, k), evals (k,), mass (V,)); samples (S,).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse.linalg as sla
+from jaxtyping import Float, Int
+
+__all__ = ["SpectralBasis", "farthest_point_samples", "laplace_beltrami_basis"]
+
+# Shift for shift-invert: just below the zero eigenvalue, so the factorized matrix L - shift M is definite.
+_SHIFT = -1e-6
+
+
+class SpectralBasis(NamedTuple):
+    """The first k Laplace-Beltrami eigenpairs of a shape scaled to unit area.
+
+    Attributes:
+        evecs: (V, k) float32 eigenfunctions, M-orthonormal (evecs.T @ diag(mass) @ evecs = I).
+        evals: (k,) float32 eigenvalues, ascending, the first one 0 (up to rounding) for a connected shape.
+        mass: (V,) float32 lumped vertex areas of the unit-area shape (they sum to 1).
+    """
+
+    evecs: np.ndarray
+    evals: np.ndarray
+    mass: np.ndarray
+
+
+def _require_robust_laplacian():
+    try:
+        import robust_laplacian
+    except ImportError as err:  # pragma: no cover - a dependency of the package
+        raise ImportError("the spectral basis needs robust-laplacian: pip install robust-laplacian") from err
+    return robust_laplacian
+
+
+def laplace_beltrami_basis(
+    verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], k: int = 30
+) -> SpectralBasis:
+    """The first `k` eigenpairs of the Laplace-Beltrami operator of a mesh (or point cloud: no faces).
+
+    Args:
+        verts: (V, 3) positions, any units (the shape is scaled to unit area first).
+        faces: (F, 3) triangles; (0, 3) for a point cloud.
+        k: number of eigenpairs, 1 <= k < V.
+
+    Returns:
+        SpectralBasis of the unit-area shape.
+
+    Raises:
+        ValueError: too few vertices for k, non-finite positions, or a shape of zero area.
+    """
+    verts = np.asarray(verts, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if verts.ndim != 2 or verts.shape[1] != 3:
+        raise ValueError(f"verts must be (V, 3), got {verts.shape}")
+    if not 1 <= k < len(verts):
+        raise ValueError(f"k must be in [1, {len(verts) - 1}] for {len(verts)} vertices, got {k}")
+    if not np.isfinite(verts).all():
+        raise ValueError("verts hold non-finite values")
+    rl = _require_robust_laplacian()
+    centred = verts - verts.mean(axis=0)
+    lap, mass = rl.mesh_laplacian(centred, faces) if len(faces) else rl.point_cloud_laplacian(centred)
+    area = float(mass.diagonal().sum())
+    if not area > 0:
+        raise ValueError(f"the shape has no area ({area})")
+    # Scaling lengths by s scales the mass by s^2 and leaves the cotangent stiffness unchanged.
+    mass = mass / area
+    evals, evecs = sla.eigsh(lap.tocsc(), k=k, M=mass.tocsc(), sigma=_SHIFT, which="LM")
+    order = np.argsort(evals)
+    evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
+    return SpectralBasis(evecs.astype(np.float32), evals.astype(np.float32),
+                         np.asarray(mass.diagonal(), dtype=np.float32))
+
+
+def farthest_point_samples(verts: Float[np.ndarray, "V 3"], count: int, start: int = 0) -> Int[np.ndarray, " S"]:
+    """Indices of `count` vertices spread over the shape by greedy farthest-point sampling (deterministic).
+
+    Args:
+        verts: (V, 3) positions.
+        count: how many samples; all vertices (in FPS order) when count >= V.
+        start: the first sample.
+
+    Returns:
+        (min(count, V),) int64 distinct vertex indices.
+    """
+    verts = np.asarray(verts, dtype=np.float64)
+    count = min(int(count), len(verts))
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    chosen = np.empty(count, dtype=np.int64)
+    chosen[0] = start
+    nearest = np.square(verts - verts[start]).sum(axis=1)
+    for i in range(1, count):
+        chosen[i] = int(np.argmax(nearest))
+        nearest = np.minimum(nearest, np.square(verts - verts[chosen[i]]).sum(axis=1))
+    return chosen

@@ -1,0 +1,76 @@
+"""Tests for ud2e.mesh.spectral: Laplace-Beltrami eigenbasis and farthest-point samples."""
+
+import inspect
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from ud2e.mesh.spectral import farthest_point_samples, laplace_beltrami_basis
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+
+
+def test_unit_area_sphere_has_the_analytic_spectrum(sphere):
+    # Area 1: radius^2 = 1 / (4 pi); eigenvalues l (l + 1) / r^2 = 4 pi l (l + 1), multiplicity 2 l + 1.
+    basis = laplace_beltrami_basis(*sphere, k=9)
+    expected = [0.0] + [8 * math.pi] * 3 + [24 * math.pi] * 5
+    assert basis.evals[0] == pytest.approx(0.0, abs=1e-3)
+    np.testing.assert_allclose(basis.evals[1:], expected[1:], rtol=0.03)
+    assert basis.evecs.shape == (len(sphere[0]), 9) and basis.evecs.dtype == np.float32
+
+
+def test_basis_is_mass_orthonormal_and_starts_constant(sphere):
+    basis = laplace_beltrami_basis(*sphere, k=12)
+    assert basis.mass.sum() == pytest.approx(1.0, rel=1e-5)
+    gram = basis.evecs.T.astype(np.float64) @ (basis.mass[:, None] * basis.evecs)
+    np.testing.assert_allclose(gram, np.eye(12), atol=1e-4)
+    assert np.ptp(basis.evecs[:, 0]) < 1e-3 * np.abs(basis.evecs[:, 0]).mean()
+
+
+def test_scale_and_position_do_not_change_the_spectrum(sphere):
+    verts, faces = sphere
+    a = laplace_beltrami_basis(verts, faces, k=6)
+    b = laplace_beltrami_basis(1000.0 * verts + 5.0, faces, k=6)
+    np.testing.assert_allclose(a.evals[1:], b.evals[1:], rtol=1e-4)
+
+
+def test_point_cloud_gets_a_basis_too(sphere):
+    basis = laplace_beltrami_basis(sphere[0], np.zeros((0, 3), dtype=np.int64), k=4)
+    assert basis.evals[0] == pytest.approx(0.0, abs=1e-2)
+    np.testing.assert_allclose(basis.evals[1:4], 8 * math.pi, rtol=0.1)
+
+
+def test_bad_inputs(sphere):
+    verts, faces = sphere
+    with pytest.raises(ValueError, match=r"k must be in \[1, 641\] for 642 vertices, got 642"):
+        laplace_beltrami_basis(verts, faces, k=642)
+    bad = verts.copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        laplace_beltrami_basis(bad, faces, k=4)
+    with pytest.raises(ValueError, match=r"verts must be \(V, 3\)"):
+        inspect.unwrap(laplace_beltrami_basis)(verts[:, :2], faces, k=4)
+
+
+def test_farthest_point_samples_are_distinct_spread_and_deterministic(sphere):
+    verts = sphere[0]
+    samples = farthest_point_samples(verts, 50)
+    assert len(set(samples.tolist())) == 50 and samples[0] == 0
+    np.testing.assert_array_equal(samples, farthest_point_samples(verts, 50))
+    # Naive reference: greedy farthest point by loops.
+    chosen = [0]
+    for _ in range(49):
+        dist = [min(np.linalg.norm(verts[i] - verts[j]) for j in chosen) for i in range(len(verts))]
+        chosen.append(int(np.argmax(dist)))
+    np.testing.assert_array_equal(samples, chosen)
+    gaps = np.linalg.norm(verts[samples][:, None] - verts[samples][None], axis=2) + 10 * np.eye(50)
+    assert gaps.min() > 0.2  # about the spacing of 50 points on a unit sphere
+    assert len(farthest_point_samples(verts, 10_000)) == len(verts)
+    with pytest.raises(ValueError, match="count must be >= 1"):
+        farthest_point_samples(verts, 0)
