@@ -6,14 +6,12 @@ synthetic-data pose sampler and decimated once with ud2e.mesh.decimate, so train
 
 from __future__ import annotations
 
-import functools
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from ud2e.config import GeometryConfig, ModelConfig, RunConfig, TrainConfig
-from ud2e.data.shape import Shape
+from ud2e.data.posed import ShapeList, one_person_poses  # noqa: F401 (re-exported)
 
 TINY_MODEL = ModelConfig(
     channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16, extrinsic_hidden=(16, 16),
@@ -30,52 +28,8 @@ def tiny_config(decimate_to: int = 500, model: ModelConfig = TINY_MODEL, **train
                      train=TrainConfig(**settings))
 
 
-class ShapeList:
-    """A dataset held in memory: `len`, `[i] -> Shape` and `.name`, like the ud2e.data loaders."""
-
-    scale_to_metres = 1.0
-
-    def __init__(self, shapes, name: str = "test-bodies") -> None:
-        self.shapes = tuple(shapes)
-        self.name = name
-
-    def __len__(self) -> int:
-        return len(self.shapes)
-
-    def __getitem__(self, i: int) -> Shape:
-        return self.shapes[i]
-
-
-@functools.lru_cache(maxsize=8)
-def body_shapes(
-    n: int = 6, *, mode: str = "gait", seed: int = 0, decimate_to: int = 500, amplitude: float = 1.0
-) -> tuple[Shape, ...]:
-    """`n` poses of one person (ground truth: one topology, `arange(V)`), decimated to `decimate_to`.
-
-    `amplitude` scales every joint angle of the sampled poses (0: all in the rest pose).
-    """
-    import dataclasses
-
-    from ud2e.data import body_model, poses
-    from ud2e.mesh.decimate import decimate_mesh
-
-    body = body_model.load_body_model("small")
-    rng = np.random.default_rng(seed)
-    phenotypes = body_model.sample_phenotypes(rng)
-    samples = []
-    for _ in range(n):
-        s = poses.sample_pose(rng, mode)
-        parts = ("left", "right", "central")
-        scaled = {part: {k: amplitude * v for k, v in getattr(s, part).items()} for part in parts}
-        samples.append(dataclasses.replace(s, **scaled))
-    transforms = np.stack([poses.pose_parameters(s, body.bone_labels) for s in samples])
-    posed = body.pose([phenotypes] * n, transforms)
-    shapes = []
-    for k, verts in enumerate(posed):
-        dec = decimate_mesh(verts.astype(np.float64), body.faces, target_verts=decimate_to)
-        shapes.append(Shape(name=f"body_{k}", verts=verts, faces=body.faces,
-                            gt_index=np.arange(len(verts), dtype=np.int64), decimated=dec))
-    return tuple(shapes)
+# The in-memory dataset and the posed bodies live in the library (benchmarks use them too).
+body_shapes = one_person_poses
 
 
 def body_dataset(n: int = 6, **kwargs) -> ShapeList:
