@@ -34,7 +34,7 @@ from ud2e.nn.model import UD2ENet
 from ud2e.train import train
 
 MODEL = ModelConfig(channels=(16, 16, 32, 32), global_dim=64, canonical_dim=10, intrinsic_hidden=32,
-                    extrinsic_hidden=(32, 32), decoder_channels=32, head_hidden=32)
+                    extrinsic_hidden=(32, 32), decoder_channels=32, head_hidden=32, aligned_ei_ae=True)
 GEOMETRY = GeometryConfig(decimate_to=500, levels=4)
 VARIANTS: dict[str, dict[str, float]] = {
     "paper": {},

@@ -15,7 +15,7 @@ from ud2e.data.posed import ShapeList, one_person_poses  # noqa: F401 (re-export
 
 TINY_MODEL = ModelConfig(
     channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16, extrinsic_hidden=(16, 16),
-    decoder_channels=16, head_hidden=16,
+    decoder_channels=16, head_hidden=16, aligned_ei_ae=True,
 )
 
 

@@ -37,6 +37,10 @@ class ModelConfig:
         head_hidden: hidden width of the rotation and translation MLP heads.
         in_channels: per-vertex input features (xyz).
         variant: "full" (EI-AE) or "ge" (global embedding baseline: X_s concatenated with h_t).
+        aligned_ei_ae: the EI-AE with its canonical shape C standardized over each mesh's nodes and a signed
+            synthesized Y (measured: Y_t was constant over the nodes at initialization and >= 0 against a
+            signed X_t). The presets use it; the default False builds the layers as first implemented, which
+            checkpoints written before it (they lack the key) need.
         lookup: add the target lookup stage after the paper's decoder (ud2e.nn.lookup; beyond the paper):
             every source node attends to the target's nodes and a second decoder refines its transform.
     """
@@ -50,6 +54,7 @@ class ModelConfig:
     head_hidden: int = 128
     in_channels: int = 3
     variant: Variant = "full"
+    aligned_ei_ae: bool = False
     lookup: bool = False
 
     def __post_init__(self) -> None:
@@ -229,7 +234,7 @@ def _check_positive(section: Any, *names: str) -> None:
 
 
 PRESETS: dict[str, RunConfig] = {
-    "paper": RunConfig(name="paper"),
+    "paper": RunConfig(name="paper", model=ModelConfig(aligned_ei_ae=True)),
     "cpu": RunConfig(
         name="cpu",
         model=ModelConfig(
@@ -239,6 +244,7 @@ PRESETS: dict[str, RunConfig] = {
             extrinsic_hidden=(128, 128),
             decoder_channels=64,
             head_hidden=64,
+            aligned_ei_ae=True,
         ),
         # About an hour on 2 cores. The paper drops the cycle term once it stops decreasing, after 10% of
         # 4.6M pairs. 12k pairs are 0.3% of that budget, and measured here Chamfer alone then undoes the

@@ -130,6 +130,9 @@ def test_ei_autoencoder_shapes_and_bottleneck():
     assert sum(isinstance(m, nn.Linear) for m in ae.extrinsic) == 3
     with pytest.raises(ValueError, match="two widths"):
         ExtrinsicIntrinsicAutoencoder(8, 6, 3, 16, (12,))
+    first = ExtrinsicIntrinsicAutoencoder(8, 6, 3, 16, (12, 10), aligned=False)  # as first implemented
+    assert first.canonical_norm is None and isinstance(first.extrinsic[-1], nn.ReLU)
+    assert (first.decode(first.encode(feats, h_s, batch), h_t, batch) >= 0).all()
 
 
 def test_ei_autoencoder_synthesizes_features_that_vary_over_the_nodes_at_initialization():

@@ -51,6 +51,8 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
         canonical_dim: e, dimension of the canonical shape (10; 3 in the ablation).
         intrinsic_hidden: hidden width of I.
         extrinsic_hidden: the two hidden widths of I^-1.
+        aligned: C standardized per mesh and a signed Y (default); False builds the layers as first
+            implemented (Y_t >= 0 after LayerNorm + ReLU, C unnormalized), for checkpoints of that form.
     """
 
     def __init__(
@@ -60,12 +62,21 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
         canonical_dim: int,
         intrinsic_hidden: int,
         extrinsic_hidden: Sequence[int],
+        *,
+        aligned: bool = True,
     ) -> None:
         super().__init__()
         if len(extrinsic_hidden) != 2:
             raise ValueError(f"extrinsic_hidden must hold two widths, got {tuple(extrinsic_hidden)}")
         self.intrinsic = mlp([local_dim + global_dim, intrinsic_hidden, canonical_dim], last_plain=True,
                              norm="layer")
+        self.aligned = aligned
+        if not aligned:
+            # The layers as first implemented (checkpoints of that form load): Y_t ends in LayerNorm + ReLU.
+            self.canonical_norm = None
+            self.extrinsic = mlp([canonical_dim + global_dim, *extrinsic_hidden, local_dim], last_plain=False,
+                                 norm="layer")
+            return
         # C is standardized over the nodes of its mesh, so its e numbers vary across the body at unit scale
         # next to the d numbers of h in I^-1's input (without it, Y_t was the same at every node at
         # initialization: node std 0.004 against 0.78 for X_t).
@@ -93,7 +104,7 @@ class ExtrinsicIntrinsicAutoencoder(nn.Module):
             (N, e).
         """
         canonical = self.intrinsic(torch.cat([feats, broadcast_global(global_feat, batch)], dim=1), batch)
-        return self.canonical_norm(canonical, batch)
+        return canonical if self.canonical_norm is None else self.canonical_norm(canonical, batch)
 
     def decode(
         self, canonical: Float[Tensor, "N E"], global_feat: Float[Tensor, "B D"], batch: Int[Tensor, " N"]

@@ -173,7 +173,8 @@ class UD2ENet(nn.Module):
         self.global_encoder = GlobalEncoder(c, (), d)
         if self.variant == "full":
             self.ei_ae: ExtrinsicIntrinsicAutoencoder | None = ExtrinsicIntrinsicAutoencoder(
-                c, d, config.canonical_dim, config.intrinsic_hidden, config.extrinsic_hidden
+                c, d, config.canonical_dim, config.intrinsic_hidden, config.extrinsic_hidden,
+                aligned=config.aligned_ei_ae,
             )
             embedding_dim = 2 * c
         else:
