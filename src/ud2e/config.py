@@ -158,6 +158,11 @@ class TrainConfig:
         workers: data-loader worker processes (0: load in the training process).
         yaw_deg: augmentation, each target turned about the vertical axis by up to this many degrees (0: off;
             the paper's schedule has none).
+        yaw_after: steps before the yaw augmentation starts (a warm-up on upright, unturned pairs).
+        near_pairs: a pair curriculum (beyond the paper, ud2e.data.curriculum): at step 0 each target is one
+            of the source's `near_pairs` nearest shapes (label-free distance fields), widening geometrically
+            to uniform pairs at `near_pairs_until`; 0: uniform pairs throughout (the paper).
+        near_pairs_until: the step at which pairs become uniform.
         seed: seeds the initial weights and the pair stream.
     """
 
@@ -176,6 +181,9 @@ class TrainConfig:
     workers: int = 1
     seed: int = 0
     yaw_deg: float = 0.0
+    yaw_after: int = 0
+    near_pairs: int = 0
+    near_pairs_until: int = 0
 
     def __post_init__(self) -> None:
         _check_positive(self, "steps", "pairs_per_step", "cycle_patience", "val_every", "val_pairs",
@@ -190,6 +198,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr_final must be in [0, lr], got {self.lr_final!r}")
         if not 0.0 <= self.yaw_deg <= 180.0:
             raise ValueError(f"TrainConfig.yaw_deg must be in [0, 180], got {self.yaw_deg!r}")
+        if self.yaw_after < 0 or self.near_pairs < 0 or self.near_pairs_until < 0:
+            raise ValueError("TrainConfig.yaw_after, near_pairs and near_pairs_until must be >= 0")
+        if self.near_pairs > 0 and self.near_pairs_until < 1:
+            raise ValueError("TrainConfig.near_pairs needs near_pairs_until >= 1 (when pairs become uniform)")
         if self.cycle_min_steps < 0 or self.workers < 0:
             raise ValueError(
                 f"TrainConfig.cycle_min_steps and workers must be >= 0, got {self.cycle_min_steps}, {self.workers}"

@@ -17,9 +17,14 @@ import torch
 from torch.utils.data import Dataset
 
 from ud2e.config import GeometryConfig
+from ud2e.data.curriculum import PairCurriculum, distance_field_descriptor, nearest_shapes
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.spectral import SpectralBasis, laplace_beltrami_basis
 from ud2e.prepare import PreparedBatch, prepare_batch
+
+
+# Width of the curriculum's neighbour lists (past it, pairs are uniform).
+_NEIGHBOURS = 512
 
 
 def training_mesh(shape, geometry: GeometryConfig, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -48,6 +53,10 @@ class PairStream(Dataset):
         yaw_deg: rotate each target about the vertical axis by a uniform angle in [-yaw_deg, yaw_deg].
         spectral: also give every mesh its Laplace-Beltrami eigenbasis (`geometry.spectral_k` functions,
             cached with the mesh) for the functional-map terms.
+        near_pairs: (start, until): a curriculum (ud2e.data.curriculum): pair i takes its target among the
+            source's k nearest shapes, k growing from `start` to 512 until pair `until`, then uniform; None:
+            uniform pairs throughout (the paper).
+        yaw_after: pairs before the yaw augmentation starts (a warm-up without turns).
     """
 
     def __init__(
@@ -64,6 +73,8 @@ class PairStream(Dataset):
         cache_meshes: int = 64,
         yaw_deg: float = 0.0,
         spectral: bool = False,
+        near_pairs: tuple[int, int] | None = None,
+        yaw_after: int = 0,
     ) -> None:
         if not 0.0 <= yaw_deg <= 180.0:
             raise ValueError(f"yaw_deg must be in [0, 180], got {yaw_deg!r}")
@@ -82,7 +93,14 @@ class PairStream(Dataset):
         self.cache_meshes = cache_meshes
         self.yaw_deg = float(yaw_deg)
         self.spectral = spectral
+        self.yaw_after = int(yaw_after)
         self._cache: OrderedDict[int, tuple] = OrderedDict()
+        self.curriculum: PairCurriculum | None = None
+        if near_pairs is not None:
+            start, until = near_pairs
+            descriptors = np.stack([distance_field_descriptor(self.mesh(int(k))[0]) for k in shard])
+            width = min(_NEIGHBOURS, len(shard) - 1)
+            self.curriculum = PairCurriculum(nearest_shapes(descriptors, width), min(start, width), until)
 
     def __len__(self) -> int:
         return self.length
@@ -91,11 +109,14 @@ class PairStream(Dataset):
         """The shape indices of pair i (source != target)."""
         rng = np.random.default_rng([self.seed, self.rank, i])
         a, b = rng.choice(len(self.shard), size=2, replace=False)
+        if self.curriculum is not None:
+            near = self.curriculum.target(int(a), i, np.random.default_rng([self.seed, self.rank, i, 3]))
+            b = b if near is None else near
         return int(self.shard[a]), int(self.shard[b])
 
     def yaw(self, i: int) -> float:
         """The rotation (radians, about +Y) applied to the target of pair i; 0 without augmentation."""
-        if self.yaw_deg == 0.0:
+        if self.yaw_deg == 0.0 or i < self.yaw_after:
             return 0.0
         rng = np.random.default_rng([self.seed, self.rank, i, 2])
         return float(np.radians(rng.uniform(-self.yaw_deg, self.yaw_deg)))
