@@ -45,9 +45,10 @@ def test_run_directory_contents(straight):
     assert summary["step"] == 8 and {f"val_{k}" for k in ("c_de", "c_pr", "identity_c_de")} <= set(summary)
     with (out / "log.csv").open(newline="") as f:
         reader = csv.DictReader(f)
-        assert tuple(reader.fieldnames) == LOG_COLUMNS == ("step", "phase", "time_s", *TERMS, "total")
+        assert tuple(reader.fieldnames) == LOG_COLUMNS == ("step", "pairs", "phase", "time_s", *TERMS, "total")
         rows = list(reader)
     assert [int(r["step"]) for r in rows] == [2, 4, 6, 8]
+    assert [int(r["pairs"]) for r in rows] == [2, 4, 6, 8]  # one pair per step, one rank
     assert all(float(r[name]) >= 0 for r in rows for name in TERMS) and float(rows[0]["chamfer"]) > 0
     assert list((out / "tb").glob("events.out.tfevents.*"))
     assert (out / "curves.png").stat().st_size > 10_000  # loss terms and validation errors, drawn at the end
@@ -90,6 +91,15 @@ def test_resume_continues_exactly(tmp_path, straight, data):
     assert a["tracker"] == b["tracker"] and torch.equal(a["rng"]["torch"], b["rng"]["torch"])
     for x, y in zip(a["optimizer"]["state"].values(), b["optimizer"]["state"].values()):
         assert torch.equal(x["exp_avg_sq"], y["exp_avg_sq"])
+
+
+def test_a_time_budget_stops_with_a_checkpoint_that_resumes_exactly(tmp_path, straight, data):
+    config, val = tiny_config(steps=8, val_every=2), ShapeList(data.shapes[:3])
+    burst = train(config, data, tmp_path, val_dataset=val, max_seconds=0.0, progress=False)
+    assert burst["step"] == 1 and load_checkpoint(tmp_path / "checkpoint.pt")["step"] == 1
+    resumed = train(config, data, tmp_path, val_dataset=val, resume=True, progress=False)
+    assert resumed["step"] == 8
+    assert_same_weights(model_weights(tmp_path), model_weights(straight[0]))
 
 
 def test_learning_rate_schedules():
