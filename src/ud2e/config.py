@@ -163,6 +163,7 @@ class TrainConfig:
             of the source's `near_pairs` nearest shapes (label-free distance fields), widening geometrically
             to uniform pairs at `near_pairs_until`; 0: uniform pairs throughout (the paper).
         near_pairs_until: the step at which pairs become uniform.
+        self_pairs: fraction of training pairs that match a shape onto itself (beyond the paper; 0: none).
         seed: seeds the initial weights and the pair stream.
     """
 
@@ -184,6 +185,7 @@ class TrainConfig:
     yaw_after: int = 0
     near_pairs: int = 0
     near_pairs_until: int = 0
+    self_pairs: float = 0.0
 
     def __post_init__(self) -> None:
         _check_positive(self, "steps", "pairs_per_step", "cycle_patience", "val_every", "val_pairs",
@@ -200,6 +202,8 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.yaw_deg must be in [0, 180], got {self.yaw_deg!r}")
         if self.yaw_after < 0 or self.near_pairs < 0 or self.near_pairs_until < 0:
             raise ValueError("TrainConfig.yaw_after, near_pairs and near_pairs_until must be >= 0")
+        if not 0.0 <= self.self_pairs <= 1.0:
+            raise ValueError(f"TrainConfig.self_pairs must be in [0, 1], got {self.self_pairs!r}")
         if self.near_pairs > 0 and self.near_pairs_until < 1:
             raise ValueError("TrainConfig.near_pairs needs near_pairs_until >= 1 (when pairs become uniform)")
         if self.cycle_min_steps < 0 or self.workers < 0:

@@ -315,7 +315,8 @@ def train(
     stream = PairStream(dataset, config.geometry, seed=tc.seed, rank=rank, world_size=world,
                         network_prepare=UD2ENet.prepare, yaw_deg=tc.yaw_deg,
                         spectral=config.losses.uses_spectral, yaw_after=tc.yaw_after * tc.pairs_per_step,
-                        near_pairs=(tc.near_pairs, tc.near_pairs_until * tc.pairs_per_step) if tc.near_pairs else None)
+                        near_pairs=(tc.near_pairs, tc.near_pairs_until * tc.pairs_per_step) if tc.near_pairs else None,
+                        self_pairs=tc.self_pairs)
     pps = tc.pairs_per_step
     loader = DataLoader(
         stream,

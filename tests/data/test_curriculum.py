@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from tests.synthetic_pairs import body_dataset
 from ud2e.config import GeometryConfig
@@ -65,3 +66,14 @@ def test_yaw_waits_for_the_warm_up():
     data = body_dataset(4, decimate_to=300)
     stream = PairStream(data, GeometryConfig(decimate_to=300), yaw_deg=90.0, yaw_after=10)
     assert all(stream.yaw(i) == 0.0 for i in range(10)) and any(stream.yaw(i) != 0.0 for i in range(10, 20))
+
+
+def test_self_pairs_take_the_source_as_target_at_the_given_rate():
+    data = body_dataset(4, decimate_to=300)
+    stream = PairStream(data, GeometryConfig(decimate_to=300), self_pairs=0.25)
+    same = [s == t for s, t in (stream.pair(i) for i in range(400))]
+    assert 0.18 < np.mean(same) < 0.32
+    s, t = stream[next(i for i, flag in enumerate(same) if flag)]
+    assert torch.equal(s.verts, t.verts) and not torch.equal(s.hierarchy.clusters[0], t.hierarchy.clusters[0])
+    with pytest.raises(ValueError, match="self_pairs must be in"):
+        PairStream(data, GeometryConfig(decimate_to=300), self_pairs=1.5)

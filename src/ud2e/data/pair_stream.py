@@ -57,6 +57,8 @@ class PairStream(Dataset):
             source's k nearest shapes, k growing from `start` to 512 until pair `until`, then uniform; None:
             uniform pairs throughout (the paper).
         yaw_after: pairs before the yaw augmentation starts (a warm-up without turns).
+        self_pairs: fraction of pairs whose target is the source itself (its own, differently randomized
+            hierarchy, and the yaw turn if any): what a shape matched onto itself should give is the identity.
     """
 
     def __init__(
@@ -75,6 +77,7 @@ class PairStream(Dataset):
         spectral: bool = False,
         near_pairs: tuple[int, int] | None = None,
         yaw_after: int = 0,
+        self_pairs: float = 0.0,
     ) -> None:
         if not 0.0 <= yaw_deg <= 180.0:
             raise ValueError(f"yaw_deg must be in [0, 180], got {yaw_deg!r}")
@@ -94,6 +97,9 @@ class PairStream(Dataset):
         self.yaw_deg = float(yaw_deg)
         self.spectral = spectral
         self.yaw_after = int(yaw_after)
+        if not 0.0 <= self_pairs <= 1.0:
+            raise ValueError(f"self_pairs must be in [0, 1], got {self_pairs!r}")
+        self.self_pairs = float(self_pairs)
         self._cache: OrderedDict[int, tuple] = OrderedDict()
         self.curriculum: PairCurriculum | None = None
         if near_pairs is not None:
@@ -106,12 +112,14 @@ class PairStream(Dataset):
         return self.length
 
     def pair(self, i: int) -> tuple[int, int]:
-        """The shape indices of pair i (source != target)."""
+        """The shape indices of pair i (source != target, but for the `self_pairs` fraction)."""
         rng = np.random.default_rng([self.seed, self.rank, i])
         a, b = rng.choice(len(self.shard), size=2, replace=False)
         if self.curriculum is not None:
             near = self.curriculum.target(int(a), i, np.random.default_rng([self.seed, self.rank, i, 3]))
             b = b if near is None else near
+        if self.self_pairs > 0 and np.random.default_rng([self.seed, self.rank, i, 4]).random() < self.self_pairs:
+            b = a
         return int(self.shard[a]), int(self.shard[b])
 
     def yaw(self, i: int) -> float:
