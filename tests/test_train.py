@@ -102,6 +102,12 @@ def test_a_time_budget_stops_with_a_checkpoint_that_resumes_exactly(tmp_path, st
     assert_same_weights(model_weights(tmp_path), model_weights(straight[0]))
 
 
+def test_batched_pairs_count_every_pair(tmp_path, data):
+    summary = train(tiny_config(steps=4, val_every=4, batch_pairs=2), data, tmp_path, progress=False)
+    assert summary["step"] == 4 and summary["pairs_per_second"] > 0
+    assert [int(r["pairs"]) for r in log_rows(tmp_path)] == [4, 8]
+
+
 def test_learning_rate_schedules():
     constant = TrainConfig(steps=100, lr=2e-3)
     assert [learning_rate(constant, k) for k in (0, 50, 99)] == [2e-3] * 3

@@ -143,7 +143,10 @@ class TrainConfig:
 
     Attributes:
         steps: optimizer steps in total.
-        pairs_per_step: source/target pairs per optimizer step (gradients accumulated on the CPU).
+        pairs_per_step: forward passes per optimizer step (gradients accumulated; the way to bigger steps on
+            the CPU, where packing pairs into one pass measured 1.2-1.5x slower per pair).
+        batch_pairs: pairs packed into each forward pass (the way to bigger steps on a GPU); a step sees
+            pairs_per_step * batch_pairs pairs.
         lr: Adam learning rate (the paper's fixed 1e-3); with the cosine schedule, the rate at step 0.
         lr_schedule: "constant" (the paper) or "cosine": from `lr` at step 0 down to `lr_final` at `steps`,
             lr_final + (lr - lr_final) (1 + cos(pi step / steps)) / 2, a pure function of the step.
@@ -169,6 +172,7 @@ class TrainConfig:
 
     steps: int = 20000
     pairs_per_step: int = 1
+    batch_pairs: int = 1
     lr: float = 1e-3
     lr_schedule: Schedule = "constant"
     lr_final: float = 0.0
@@ -188,7 +192,7 @@ class TrainConfig:
     self_pairs: float = 0.0
 
     def __post_init__(self) -> None:
-        _check_positive(self, "steps", "pairs_per_step", "cycle_patience", "val_every", "val_pairs",
+        _check_positive(self, "steps", "pairs_per_step", "batch_pairs", "cycle_patience", "val_every", "val_pairs",
                         "checkpoint_every", "log_every")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr!r}")

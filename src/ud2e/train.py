@@ -260,7 +260,8 @@ def train(
         on_finish: called on every rank with the trained (unwrapped) network, e.g. to export it.
 
     Returns:
-        "step", "phase", "seconds", the last logged terms and, with validation, "val_<metric>" values.
+        "step", "phase", "seconds" (the run's, all calls), "pairs_per_second" (this call, all ranks, with
+        validation and checkpoints), the last logged terms and, with validation, "val_<metric>" values.
 
     Raises:
         ValueError: resume without a checkpoint, a fresh run over an existing one, a bad checkpoint.
@@ -312,11 +313,12 @@ def train(
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
 
+    pairs_per_step = tc.pairs_per_step * tc.batch_pairs  # pair numbers of the stream one step reads
     stream = PairStream(dataset, config.geometry, seed=tc.seed, rank=rank, world_size=world,
                         network_prepare=UD2ENet.prepare, yaw_deg=tc.yaw_deg,
-                        spectral=config.losses.uses_spectral, yaw_after=tc.yaw_after * tc.pairs_per_step,
-                        near_pairs=(tc.near_pairs, tc.near_pairs_until * tc.pairs_per_step) if tc.near_pairs else None,
-                        self_pairs=tc.self_pairs)
+                        spectral=config.losses.uses_spectral, yaw_after=tc.yaw_after * pairs_per_step,
+                        near_pairs=(tc.near_pairs, tc.near_pairs_until * pairs_per_step) if tc.near_pairs else None,
+                        self_pairs=tc.self_pairs, batch_pairs=tc.batch_pairs)
     pps = tc.pairs_per_step
     loader = DataLoader(
         stream,
@@ -386,7 +388,7 @@ def train(
                 last = {**last, **row}
                 if rank == 0:
                     elapsed = round(elapsed0 + time.perf_counter() - t0, 3)
-                    writer.writerow({"step": step, "pairs": step * pps * world, "phase": tracker.phase,
+                    writer.writerow({"step": step, "pairs": step * pps * tc.batch_pairs * world, "phase": tracker.phase,
                                      "time_s": elapsed, **row})
                     log_file.flush()
                     for name, value in row.items():
@@ -447,4 +449,7 @@ def train(
         on_finish(model)
     if created_group:
         dist.destroy_process_group()
-    return {"step": step, "phase": tracker.phase, "seconds": elapsed0 + time.perf_counter() - t0, **last}
+    seconds = time.perf_counter() - t0
+    pairs_per_second = (step - start) * pairs_per_step * world / seconds if seconds > 0 else 0.0
+    return {"step": step, "phase": tracker.phase, "seconds": elapsed0 + seconds,
+            "pairs_per_second": pairs_per_second, **last}

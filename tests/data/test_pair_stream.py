@@ -72,3 +72,15 @@ def test_spectral_items_carry_the_basis_at_their_samples_and_nothing_else_change
         assert samples.index.shape == (GEOMETRY.spectral_samples,) and int(samples.index.max()) < len(s1.verts)
         np.testing.assert_array_equal(samples.evecs.numpy(), basis.evecs[samples.index.numpy()])
         torch.testing.assert_close(samples.pinv @ samples.evecs, torch.eye(GEOMETRY.spectral_k), atol=1e-4, rtol=0)
+
+
+def test_batched_items_pack_the_same_pairs(data):
+    single, packed = PairStream(data, GEOMETRY, seed=5), PairStream(data, GEOMETRY, seed=5, batch_pairs=3)
+    src, tgt = packed[1]
+    assert src.num_graphs == tgt.num_graphs == 3
+    for b, k in enumerate(range(3, 6)):
+        s, t = single.pair(k)
+        torch.testing.assert_close(src.verts[src.batch == b], torch.as_tensor(single.mesh(s)[0]))
+        torch.testing.assert_close(tgt.verts[tgt.batch == b], torch.as_tensor(single.mesh(t)[0]))
+    with pytest.raises(ValueError, match="batch_pairs must be >= 1"):
+        PairStream(data, GEOMETRY, batch_pairs=0)

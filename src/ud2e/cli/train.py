@@ -12,23 +12,27 @@ from __future__ import annotations
 
 import argparse
 
-from ud2e.cli.common import UsageError, pick_device, set_threads, summary_line
+from ud2e.cli.common import UsageError, add_device_argument, pick_device, set_threads, summary_line
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train UD2E-Net without correspondence supervision")
     p.add_argument("--config", default=None, help="preset (paper, cpu) or a JSON config file (default cpu)")
     p.add_argument("--data", required=True, help="dataset spec: a synth dir, faust:ROOT, faust_r:ROOT, ...")
-    p.add_argument("--val-data", default=None, help="validation dataset spec (default: hold out the last tenth)")
+    p.add_argument("--val-data", default=None, help="validation dataset spec (default: hold out the last tenth of --data)")
     p.add_argument("--out", required=True, help="run directory")
-    p.add_argument("--steps", type=int, default=None, help="total optimizer steps (overrides the config)")
+    p.add_argument("--steps", type=int, default=None, help="total optimizer steps (default: the config's)")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop after this much wall time with a checkpoint, as if interrupted; --resume (here or "
+                        "on another machine) continues the schedule (default: no limit)")
     p.add_argument("--resume", action="store_true", help="continue from RUN_DIR/checkpoint.pt")
     p.add_argument("--init", default=None, metavar="CKPT",
-                   help="start a fresh run from these weights (e.g. the bundled model); same model config")
-    p.add_argument("--workers", type=int, default=None, help="data-loader workers")
-    p.add_argument("--seed", type=int, default=None)
-    p.add_argument("--threads", type=int, default=None, help="torch threads of the trainer")
-    p.add_argument("--device", default="auto")
+                   help="start a fresh run from these weights (e.g. the bundled model); same model config "
+                        "(default: random weights)")
+    p.add_argument("--workers", type=int, default=None, help="data-loader workers (default: the config's)")
+    p.add_argument("--seed", type=int, default=None, help="training seed (default: the config's)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads of the trainer (default: torch's own)")
+    add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar and no parameter count")
     return p
 
@@ -74,6 +78,8 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads)
     if args.steps is not None and args.steps < 1:
         raise UsageError(f"--steps must be >= 1, got {args.steps}")
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        raise UsageError(f"--max-minutes must be > 0, got {args.max_minutes}")
     if args.workers is not None and args.workers < 0:
         raise UsageError(f"--workers must be >= 0, got {args.workers}")
     config = load_config(args.config or "cpu")
@@ -88,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
     result = train(
         config, dataset, args.out, val_dataset=val_dataset, steps=args.steps, workers=args.workers,
         resume=args.resume, init=args.init, device=pick_device(args.device), progress=not args.quiet,
+        max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes,
     )
     print(summary_line(result))
     return 0

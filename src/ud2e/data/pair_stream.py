@@ -57,6 +57,7 @@ class PairStream(Dataset):
             source's k nearest shapes, k growing from `start` to 512 until pair `until`, then uniform; None:
             uniform pairs throughout (the paper).
         yaw_after: pairs before the yaw augmentation starts (a warm-up without turns).
+        batch_pairs: pairs per item, packed into one batch per side (1: one pair per item).
         self_pairs: fraction of pairs whose target is the source itself (its own, differently randomized
             hierarchy, and the yaw turn if any): what a shape matched onto itself should give is the identity.
     """
@@ -78,6 +79,7 @@ class PairStream(Dataset):
         near_pairs: tuple[int, int] | None = None,
         yaw_after: int = 0,
         self_pairs: float = 0.0,
+        batch_pairs: int = 1,
     ) -> None:
         if not 0.0 <= yaw_deg <= 180.0:
             raise ValueError(f"yaw_deg must be in [0, 180], got {yaw_deg!r}")
@@ -100,6 +102,9 @@ class PairStream(Dataset):
         if not 0.0 <= self_pairs <= 1.0:
             raise ValueError(f"self_pairs must be in [0, 1], got {self_pairs!r}")
         self.self_pairs = float(self_pairs)
+        if batch_pairs < 1:
+            raise ValueError(f"batch_pairs must be >= 1, got {batch_pairs}")
+        self.batch_pairs = int(batch_pairs)
         self._cache: OrderedDict[int, tuple] = OrderedDict()
         self.curriculum: PairCurriculum | None = None
         if near_pairs is not None:
@@ -151,16 +156,24 @@ class PairStream(Dataset):
         return mesh
 
     def __getitem__(self, i: int) -> tuple[PreparedBatch, PreparedBatch]:
-        s, t = self.pair(i)
+        """Pair i as one-mesh source and target batches; with `batch_pairs` B > 1, pairs iB .. iB + B - 1
+        packed into B-mesh batches (one forward pass for all of them, which pays on a GPU)."""
+        numbers = [i] if self.batch_pairs == 1 else range(i * self.batch_pairs, (i + 1) * self.batch_pairs)
         gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, self.rank, i, 1]).integers(2**62)))
+        sides: list[list[tuple[np.ndarray, np.ndarray, SpectralBasis | None]]] = [[], []]
+        for k in numbers:
+            s, t = self.pair(k)
+            for side, (index, angle) in zip(sides, ((s, 0.0), (t, self.yaw(k)))):
+                verts, faces, basis = self._entry(index)
+                if angle != 0.0:
+                    verts = verts @ yaw_rotation(angle).T.astype(verts.dtype)
+                side.append((verts, faces, basis))
         out = []
-        for index, angle in ((s, 0.0), (t, self.yaw(i))):
-            verts, faces, basis = self._entry(index)
-            if angle != 0.0:
-                verts = verts @ yaw_rotation(angle).T.astype(verts.dtype)
-            out.append(prepare_batch([(verts, faces)], self.geometry, generator=gen,
+        for side in sides:
+            bases = [basis for _, _, basis in side]
+            out.append(prepare_batch([(v, f) for v, f, _ in side], self.geometry, generator=gen,
                                      network_prepare=self.network_prepare,
-                                     spectral=None if basis is None else [basis]))
+                                     spectral=None if bases[0] is None else bases))
         return out[0], out[1]
 
 
