@@ -29,6 +29,7 @@ from torch import Tensor
 from ud2e.checkpoint import load_checkpoint
 from ud2e.config import GeometryConfig, RunConfig
 from ud2e.deform.embedded import NodeTransforms
+from ud2e.deform.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
 from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.nn.model import Encoding, UD2ENet
 
@@ -202,14 +203,27 @@ class _SourceDecoder:
         self.anchors = full_resolution_source_anchors(source)
 
     @torch.no_grad()
-    def __call__(self, h: Tensor, center: np.ndarray) -> np.ndarray:
+    def correction(self, target: PreparedShape) -> tuple[Tensor, Tensor] | None:
+        """What the lookup stage adds to the coarse prediction when matching onto `target`: (dR as 6-D
+        (N, 6), dt (N, 3)) with refined R = dR R_0, t = t_0 + dt; None for a network without the stage."""
+        if self.model.refiner is None:
+            return None
+        out = self.model.decode(self.enc, None, _encode(self.model, target), src_canonical=self.canonical)
+        d_rot = out.transforms.rot @ out.coarse.rot.transpose(1, 2)
+        return matrix_to_rotation_6d(d_rot), out.transforms.trans - out.coarse.trans
+
+    @torch.no_grad()
+    def __call__(self, h: Tensor, center: np.ndarray, correction: tuple[Tensor, Tensor] | None = None) -> np.ndarray:
         d = self.enc.global_feat.shape[1]
         if h.shape != (d,):
             raise ValueError(f"the global feature must be ({d},), got {tuple(h.shape)}")
         tgt_global = h.to(self.enc.global_feat).unsqueeze(0)
         out = self.model.decode(self.enc, tgt_global, src_canonical=self.canonical)
+        rot, trans = out.transforms
+        if correction is not None:
+            rot, trans = rotation_6d_to_matrix(correction[0]) @ rot, trans + correction[1]
         device = self.source.prepared.verts.device
-        transforms = NodeTransforms(out.transforms.rot.to(device), out.transforms.trans.to(device))
+        transforms = NodeTransforms(rot.to(device), trans.to(device))
         deformed = deform_full_resolution(self.source, center, transforms, self.anchors)
         return deformed.cpu().numpy().astype(np.float64)
 
@@ -270,8 +284,13 @@ def interpolate(
     ts: Sequence[float] | Float[np.ndarray, " T"],
     *,
     centers: tuple[np.ndarray, np.ndarray] | None = None,
+    targets: tuple[PreparedShape, PreparedShape] | None = None,
 ) -> list[Float[np.ndarray, "V 3"]]:
     """Shape interpolation: decode the source with h(t) = (1 - t) h0 + t h1 for every t.
+
+    A network with the lookup stage refines a match by looking at its target, which an in-between h does
+    not have. Given the two shapes h0 and h1 come from (`targets`), the stage's corrections at the two ends
+    are blended with the same t, so that t = 0 and t = 1 reproduce the matches onto the two shapes.
 
     Args:
         model: UD2E-Net.
@@ -280,6 +299,7 @@ def interpolate(
         h1: (D,) global feature at t = 1.
         ts: interpolation parameters (any reals; 0..1 interpolates, outside extrapolates).
         centers: (c0, c1) centroids blended the same way to place each result; default the source's centroid.
+        targets: (T0, T1) the shapes of h0 and h1, for a network with the lookup stage (see above).
 
     Returns:
         One (V, 3) float64 array per t, in the source's vertex order.
@@ -292,7 +312,15 @@ def interpolate(
     c0, c1 = (source.center, source.center) if centers is None else (_center(c, source.center) for c in centers)
     decoder = _SourceDecoder(model, source)
     h0, h1 = h0.double(), h1.double()
-    return [decoder(((1.0 - t) * h0 + t * h1).float(), (1.0 - t) * c0 + t * c1) for t in ts]
+    ends = None if targets is None else [decoder.correction(t) for t in targets]
+    frames = []
+    for t in ts:
+        correction = None
+        if ends is not None and ends[0] is not None:
+            # The lookup stage's corrections at the two ends, blended like h: t = 0 and 1 give the matches.
+            correction = tuple((1.0 - t) * a + t * b for a, b in zip(ends[0], ends[1]))
+        frames.append(decoder(((1.0 - t) * h0 + t * h1).float(), (1.0 - t) * c0 + t * c1, correction))
+    return frames
 
 
 def blend_weights(steps: int) -> Float[np.ndarray, " T"]:
