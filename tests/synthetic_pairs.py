@@ -74,3 +74,10 @@ if __name__ == "__main__":
     import sys
 
     distributed_main(*sys.argv[1:])
+
+
+def match_config(decimate_to: int = 300) -> RunConfig:
+    """The untrained network of the matching and CLI tests: tiny widths, the paper's layers, one decimation size."""
+    model = ModelConfig(channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16,
+                        extrinsic_hidden=(16, 16), decoder_channels=8, head_hidden=8)
+    return RunConfig(name="tiny", model=model, geometry=GeometryConfig(decimate_to=decimate_to))

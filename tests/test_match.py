@@ -8,28 +8,16 @@ import torch
 import trimesh
 
 from ud2e.checkpoint import save_checkpoint
-from ud2e.config import GeometryConfig, ModelConfig, RunConfig
-from ud2e.match import (
-    MatchOptions,
-    Matcher,
-    _closest_points_on_mesh,
-    check_result_folder,
-    default_checkpoint,
-    human_scale,
-    write_match_result,
-)
+from ud2e.config import ModelConfig, RunConfig
+from ud2e.match import MatchOptions, Matcher, default_checkpoint, human_scale
+from ud2e.match_files import write_match_result
+from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.io import save_mesh
 from ud2e.nn.model import UD2ENet
+from tests.synthetic_pairs import match_config
 
-TINY = RunConfig(
-    name="tiny",
-    model=ModelConfig(
-        channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16, extrinsic_hidden=(16, 16),
-        decoder_channels=8, head_hidden=8,
-    ),
-    geometry=GeometryConfig(decimate_to=300),
-)
+TINY = match_config(decimate_to=300)
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +62,7 @@ def test_closest_points_match_a_brute_force_search():
     mesh = trimesh.creation.icosphere(subdivisions=2)
     verts, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     points = np.random.default_rng(0).normal(size=(200, 3)) * 0.7
-    face, bary = _closest_points_on_mesh(points, verts, faces)
+    face, bary = closest_points_on_mesh(points, verts, faces)
     found = np.einsum("pk,pkd->pd", bary, verts[faces[face]])
     # Naive reference: the closest point on every triangle, the nearest kept.
     triangles = verts[faces]
@@ -89,10 +77,13 @@ def test_closest_points_match_a_brute_force_search():
 def test_identity_model_moves_the_centred_source_to_the_target_centre(matcher, files):
     root, verts, faces = files
     result = matcher.match(root / "source.ply", root / "target.ply")
-    scale = result.report["units"]["unit_scale"]
-    assert result.report["units"]["rescaled"] and scale == pytest.approx(1.9 / np.linalg.norm(np.ptp(verts, 0)))
+    units = result.report["units"]
     target = verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2]
-    expected = verts - _center(verts, faces, scale) + _center(target, faces, scale)
+    s, t = units["source_scale"], units["target_scale"]  # each input scaled on its own
+    assert units["rescaled"] and s == pytest.approx(1.9 / np.linalg.norm(np.ptp(verts, 0)))
+    assert t == pytest.approx(1.9 / np.linalg.norm(np.ptp(target, 0)))
+    # the identity deformation, in the target's units: the source resized by s / t, moved to the target's centre
+    expected = (s / t) * (verts - _center(verts, faces, s)) + _center(target, faces, t)
     np.testing.assert_allclose(result.deformed, expected, atol=1e-5)
     assert result.report["chamfer"]["after"] == pytest.approx(result.report["chamfer"]["before"], rel=1e-4)
     network = result.report["stages"]["source->target"]["network"]
@@ -143,32 +134,82 @@ def test_checkpoint_round_trip_and_errors(tmp_path):
         Matcher.from_checkpoint(tmp_path / "mismatch.pt")
 
 
-def test_write_replaces_a_result_only_when_complete(matcher, files, tmp_path, monkeypatch):
+def test_write_refuses_an_earlier_result_unless_overwrite_and_keeps_other_files(matcher, files, tmp_path, monkeypatch):
     root, verts, faces = files
     result = matcher.match(root / "source.ply", root / "target.ply")
     out = tmp_path / "result"
     write_match_result(result, out, picture=False)
     first = (out / "report.json").read_text()
     assert json.loads(first)["timings_s"]["picture"] == 0.0
+    assert json.loads(first)["files"] == ["deformed.ply", "correspondence.txt", "report.json"]
 
-    import ud2e.match as match_module
+    with pytest.raises(ValueError, match="already holds files .* --overwrite"):
+        write_match_result(result, out, picture=False)
+    (out / "notes.txt").write_text("keep me")
+
+    import ud2e.match_files as match_files
 
     def broken(*args, **kwargs):
         raise ValueError("disk full")
 
-    monkeypatch.setattr(match_module.np, "savetxt", broken)
+    monkeypatch.setattr(match_files.np, "savetxt", broken)
     with pytest.raises(ValueError, match="disk full"):
-        write_match_result(result, out, picture=False)
+        write_match_result(result, out, picture=False, overwrite=True)
     monkeypatch.undo()
     assert (out / "report.json").read_text() == first
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result"]  # no temporary folder left
+    assert sorted(p.name for p in out.iterdir()) == ["correspondence.txt", "deformed.ply", "notes.txt", "report.json"]
 
-    write_match_result(result, out, picture=False)  # an earlier result is replaced
-    assert sorted(p.name for p in out.iterdir()) == ["correspondence.txt", "deformed.ply", "report.json"]
-    (tmp_path / "precious").mkdir()
-    (tmp_path / "precious" / "notes.txt").write_text("keep me")
-    with pytest.raises(ValueError, match="not a ud2e match result"):
-        check_result_folder(tmp_path / "precious")
-    with pytest.raises(ValueError, match="not a ud2e match result"):
-        write_match_result(result, tmp_path / "precious", picture=False)
-    assert (tmp_path / "precious" / "notes.txt").read_text() == "keep me"
+    result.save(out, picture=False, overwrite=True, mesh_format="obj", npy=True)  # an earlier result is replaced
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["correspondence.npy", "correspondence.txt", "deformed.obj", "notes.txt", "report.json"]
+    assert (out / "notes.txt").read_text() == "keep me"  # never a file ud2e did not write
+    np.testing.assert_array_equal(np.load(out / "correspondence.npy"), result.correspondence)
+
+
+def test_match_accepts_paths_trimesh_objects_and_arrays(matcher, files):
+    """Before: anything but a path raised TypeError."""
+    root, verts, faces = files
+    target = verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2]
+    by_path = matcher.match(root / "source.ply", root / "target.ply")
+    for source, tgt in ((trimesh.Trimesh(verts, faces, process=False), (target, faces)),
+                        ((verts, faces), trimesh.Trimesh(target, faces, process=False))):
+        result = matcher.match(source, tgt)
+        np.testing.assert_allclose(result.deformed, by_path.deformed, atol=1e-9)
+        np.testing.assert_array_equal(result.correspondence, by_path.correspondence)
+        assert result.report["source_format"] is None and "vertices)" in result.report["source"]
+    cloud = matcher.match((verts, faces), target)  # a (W, 3) array is a point cloud target
+    assert cloud.report["target_is_point_cloud"]
+    with pytest.raises(TypeError, match="the source must be a file path, a trimesh.Trimesh"):
+        matcher.match(42, root / "target.ply")
+
+
+def test_target_to_source_map_and_attribute_transfer(matcher, files, tmp_path):
+    root, verts, faces = files
+    result = matcher.match(root / "source.ply", root / "target.ply")
+    assert result.target_to_source.shape == (len(verts),)
+    nearest = np.argmin(((result.target.verts[:, None] - result.deformed[None]) ** 2).sum(-1), axis=1)
+    np.testing.assert_array_equal(result.target_to_source, nearest)  # naive O(VW) reference
+    labels = np.arange(len(verts)) % 7
+    np.testing.assert_array_equal(result.to_source(labels), labels[result.correspondence])
+    uvs = np.random.default_rng(0).random((len(verts), 2))
+    np.testing.assert_array_equal(result.to_target(uvs), uvs[result.target_to_source])
+    with pytest.raises(ValueError, match="target values has 3 rows"):
+        result.to_source(np.zeros(3))
+    folder = result.save(tmp_path / "saved", picture=False)
+    assert sorted(p.name for p in folder.iterdir()) == ["correspondence.txt", "deformed.ply", "report.json"]
+
+
+def test_a_deformation_worse_than_the_start_and_a_collapsed_map_are_warned_about():
+    from ud2e.match import _map_warnings
+
+    target = np.random.default_rng(0).random((100, 3))
+    fine = _map_warnings({"before": 1.0, "after": 0.5}, np.arange(100), target, False)
+    assert fine == []
+    worse = _map_warnings({"before": 1.0, "after": 2.0}, np.arange(100), target, False)
+    assert len(worse) == 1 and worse[0].startswith("the deformation made the Chamfer distance worse")
+    collapsed = _map_warnings({"before": 1.0, "after": 1.0}, np.zeros(100, dtype=np.int64), target, False)
+    assert len(collapsed) == 1 and "only 1 distinct target vertices of 100" in collapsed[0]
+    partial = _map_warnings({"before": 1.0, "after": 2.0, "one_sided_before": 1.0, "one_sided_after": 0.1},
+                            np.arange(100), target, True)
+    assert partial == []  # with --partial the one-sided distance is what the match minimizes

@@ -115,6 +115,20 @@ def remove_stale_temporaries(path: str | Path) -> None:
         stale.unlink(missing_ok=True)
 
 
+def _load_failure(err: Exception) -> str:
+    """Why torch.load failed, in one line, without torch's advice to load with `weights_only=False`.
+
+    That advice means running whatever code the file holds; a ud2e checkpoint never needs it, so a file that
+    only loads that way is not one (or has been tampered with).
+    """
+    import pickle
+
+    first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+    if isinstance(err, pickle.UnpicklingError) or "weights_only" in first:
+        return "not plain tensors and numbers; ud2e never unpickles code from a checkpoint"
+    return f"{type(err).__name__}: {first}"
+
+
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Read and check a checkpoint; its "config" comes back as a `RunConfig`.
 
@@ -135,8 +149,7 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # torch raises many types for a bad file; all mean the same to the user
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({type(err).__name__}: {first})") from None
+        raise ValueError(f"checkpoint {path} is corrupt or not a torch file ({_load_failure(err)})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"checkpoint {path} is not a ud2e checkpoint (format {found!r}, expected {FORMAT!r})")

@@ -9,30 +9,37 @@ error of doing nothing (the source merely centred on the target).
 from __future__ import annotations
 
 import importlib.resources
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
-from ud2e.match import Matcher, MatchOptions, check_result_folder, default_checkpoint, write_match_result
+from ud2e.match import Matcher, MatchOptions, default_checkpoint
+from ud2e.match_files import write_match_result
 from ud2e.metrics import deformation_error, projection_error
+from ud2e.outputs import check_output_folder
 
 
 def _asset(name: str) -> Path:
     return Path(str(importlib.resources.files("ud2e") / "assets" / name))
 
 
-def run_demo(out: Path, *, checkpoint: Path | None = None) -> Iterator[str]:
-    """Match the bundled pair into `out`; yields the lines to print."""
+def run_demo(out: Path, *, checkpoint: Path | None = None, overwrite: bool = False) -> Iterator[str]:
+    """Match the bundled pair into `out` (refused when it holds files, unless `overwrite`); yields the lines to print.
+
+    match.png gets a fourth panel: every source vertex coloured by the distance (cm) between the target
+    vertex the map gives it and the true one.
+    """
     source, target = _asset("demo_source.ply"), _asset("demo_target.ply")
     truth = np.load(_asset("demo_truth.npz"))["target_of_source"].astype(np.int64)
-    check_result_folder(out)
+    check_output_folder(out, overwrite=overwrite, option="--out")
     matcher = Matcher.from_checkpoint(checkpoint or default_checkpoint())
     result = matcher.match(source, target, MatchOptions())
-    write_match_result(result, out)
     rows = np.arange(len(truth))
     src_v = np.asarray(result.source.verts, dtype=np.float64)
     tgt_v = np.asarray(result.target.verts, dtype=np.float64)
+    errors = 100 * np.linalg.norm(tgt_v[result.correspondence] - tgt_v[truth], axis=1)
+    write_match_result(result, out, overwrite=overwrite, errors=errors, error_unit="cm")
     ident = src_v - src_v.mean(axis=0) + tgt_v.mean(axis=0)
     yield f"matched {source.name} ({len(src_v)} vertices) onto {target.name} ({len(tgt_v)} vertices) into {out}/"
     yield (

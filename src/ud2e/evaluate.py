@@ -54,7 +54,8 @@ class EvaluationOptions:
 
     Attributes:
         pairs: "intra" (same subject), "inter" (different subjects) or "all" ordered pairs.
-        max_pairs: evaluate a seeded subset of this many pairs (None: every pair of the kind).
+        max_pairs: evaluate a seeded subset of this many pairs (None: every pair of the kind); it also bounds
+            the reconstructions when `max_targets` is None, so that it bounds all the work.
         seed: seeds the pair subset, the reconstruction subset and the randomized Graclus of each shape.
         template_index: dataset index of the fixed reconstruction template.
         max_targets: deform the template onto a seeded subset of this many shapes (None: every other shape).
@@ -259,9 +260,10 @@ def evaluate_model(
         raise ValueError(f"template_index must be in 0..{n - 1} for {dataset.name}, got {options.template_index}")
     pairs = select_pairs(dataset, options.pairs, options.max_pairs, options.seed)
     others = [j for j in range(n) if j != options.template_index]
-    if options.max_targets is not None and options.max_targets < len(others):
+    max_targets = options.max_targets if options.max_targets is not None else options.max_pairs
+    if max_targets is not None and max_targets < len(others):
         rng = np.random.default_rng([options.seed, 104729])
-        others = sorted(int(j) for j in rng.choice(others, size=options.max_targets, replace=False))
+        others = sorted(int(j) for j in rng.choice(others, size=max_targets, replace=False))
     cache = _ShapeCache(dataset, config.geometry, options.seed)
     thresholds = np.linspace(0.0, PCK_MAX, options.pck_points)
     methods = methods_of(options.adapt_steps)
@@ -301,6 +303,7 @@ def evaluate_model(
                                "target_name": b["shape"].name, **entry, "seconds": t4 - t0})
         bar.update(1)
     template = options.template_index
+    t_pairs = time.perf_counter() - t_start
     for j in others:
         t0 = time.perf_counter()
         a, b = cache.get(template), cache.get(j)
@@ -315,7 +318,8 @@ def evaluate_model(
                  for who, d in deformed.items()}
         times["network"] += t2 - t1
         times["other"] += (t1 - t0) + (time.perf_counter() - t2)
-        reconstruction.append({"template": template, "target": j, "target_name": b["shape"].name, **entry})
+        reconstruction.append({"template": template, "target": j, "target_name": b["shape"].name, **entry,
+                               "seconds": time.perf_counter() - t0})
         bar.update(1)
     bar.close()
 
@@ -342,7 +346,11 @@ def evaluate_model(
         },
         "counts": {"pairs": len(pairs), "reconstructions": len(reconstruction)},
         "seconds": {"total": time.perf_counter() - t_start, **times,
-                    "per_pair": float(np.mean([p["seconds"] for p in correspondence]))},
+                    "correspondence": t_pairs, "reconstruction": time.perf_counter() - t_start - t_pairs,
+                    "per_pair": float(np.mean([p["seconds"] for p in correspondence])),
+                    "per_reconstruction": float(np.mean([r["seconds"] for r in reconstruction]))
+                    if reconstruction else 0.0,
+                    "note": "per pair and per reconstruction include preparing shapes met for the first time"},
         "correspondence": correspondence,
         "reconstruction": reconstruction,
     }
@@ -371,8 +379,11 @@ def evaluate_checkpoint(
     check_ground_truth(dataset)
     payload = load_checkpoint(checkpoint)
     config: RunConfig = payload["config"]
-    model = UD2ENet(config.model)
-    model.load_state_dict(payload["model"])
+    try:
+        model = UD2ENet(config.model)
+        model.load_state_dict(payload["model"])
+    except (RuntimeError, TypeError, ValueError, KeyError) as err:
+        raise ValueError(f"checkpoint {checkpoint} does not fit its own config: {str(err).splitlines()[0]}") from None
     model.to(device or torch.device("cpu"))
     report = evaluate_model(model, config, dataset, options, progress=progress)
     return {**report, "checkpoint": {"path": str(checkpoint), "step": int(payload["step"]),

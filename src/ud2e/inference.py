@@ -9,6 +9,7 @@ Shapes: full-resolution source (V, 3), decimated (V_d, 3), deformation graph (N,
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,8 @@ class PreparedShape:
         center: (3,) subtracted before the network (the decimated mesh's centroid).
         prepared: the decimated, centred mesh with hierarchy, anchors and network tables.
         geometry: the settings it was prepared with (its control-node assignment also serves the full mesh).
+        warnings: what preparing it warned about (a decimation left non-manifold, say), one line each; kept
+            here rather than printed as raw Python warnings.
     """
 
     verts: np.ndarray
@@ -41,6 +44,7 @@ class PreparedShape:
     center: np.ndarray
     prepared: PreparedBatch
     geometry: GeometryConfig = GeometryConfig()
+    warnings: tuple[str, ...] = ()
 
 
 def prepare_shape(
@@ -52,23 +56,33 @@ def prepare_shape(
     generator: torch.Generator | None = None,
     decimation: Decimation | None = None,
 ) -> PreparedShape:
-    """Decimate (unless given), centre and prepare one mesh for the network."""
+    """Decimate (unless given), centre and prepare one mesh for the network.
+
+    Warnings raised while preparing (RuntimeWarning and UserWarning) are collected into
+    `PreparedShape.warnings` instead of reaching the console.
+    """
     verts = np.asarray(verts, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    if decimation is None:
-        if len(faces) == 0:
-            decimation = Decimation(verts=verts, faces=faces, vertex_map=np.arange(len(verts)))
-        else:
-            decimation = decimate_mesh(verts, faces, target_verts=geometry.decimate_to)
-    center = np.asarray(decimation.verts, dtype=np.float64).mean(axis=0)
-    prepared = prepare_batch(
-        [(np.asarray(decimation.verts) - center, decimation.faces)],
-        geometry,
-        generator=generator,
-        network_prepare=network_prepare,
-    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        warnings.simplefilter("always", UserWarning)
+        if decimation is None:
+            if len(faces) == 0:
+                decimation = Decimation(verts=verts, faces=faces, vertex_map=np.arange(len(verts)))
+            else:
+                decimation = decimate_mesh(verts, faces, target_verts=geometry.decimate_to)
+        center = np.asarray(decimation.verts, dtype=np.float64).mean(axis=0)
+        prepared = prepare_batch(
+            [(np.asarray(decimation.verts) - center, decimation.faces)],
+            geometry,
+            generator=generator,
+            network_prepare=network_prepare,
+        )
+    lines = [str(w.message).strip() for w in caught if issubclass(w.category, (RuntimeWarning, UserWarning))]
+    notes = tuple(dict.fromkeys(line.splitlines()[0] for line in lines if line))
     return PreparedShape(
-        verts=verts, faces=faces, decimation=decimation, center=center, prepared=prepared, geometry=geometry
+        verts=verts, faces=faces, decimation=decimation, center=center, prepared=prepared, geometry=geometry,
+        warnings=notes,
     )
 
 

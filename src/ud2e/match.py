@@ -1,16 +1,22 @@
 """Dense correspondence between any two meshes with a trained UD2E-Net (what `ud2e match` runs).
 
-Inputs of any resolution and connectivity are validated, brought to human size in metres when they are far
-from it (one factor for the pair, the source's; undone for the outputs), decimated and centred for the
-network (`inference.prepare_shape`); the predicted node transforms move the full-resolution source (section
-4.1). Optional test-time stages, in this order: fine-tuning a copy of the network on the pair (`ud2e.adapt`),
+Inputs (files, `trimesh.Trimesh` objects or arrays; `ud2e.match_inputs`) of any resolution and connectivity
+are validated and brought into the network's frame (`ud2e.mesh.frame`: metres, Y up, facing +Z), each on
+its own: rotated by its up axis (`MatchOptions.up_axis`, `target_up_axis`) and scaled by its own factor
+(guessed from its size, or from `MatchOptions.units`); then decimated and centred for the network
+(`inference.prepare_shape`); the predicted node transforms move the full-resolution source (section 4.1).
+Optional test-time stages, in this order: fine-tuning a copy of the network on the pair (`ud2e.adapt`),
 target-latent optimization (the paper, section 4.4) and node-transform refinement (`ud2e.refine`). With a
 template (FAUST scans, section 4.4) the template is deformed onto the source and onto the target, and the
 correspondence is composed through it.
 
-A result folder holds deformed.ply (the source, own vertex order, deformed onto the target, in the target's
-frame and units), correspondence.txt (per source vertex, the nearest target vertex to its deformed position),
-report.json and match.png. Folders are written beside their destination and moved into place complete.
+The outputs are in the target's own frame and units: the deformed source (V, 3), the correspondence (per
+source vertex, the nearest target vertex to its deformed position) and, the other way round,
+`MatchResult.target_to_source` (per target vertex, the source vertex whose deformed position is nearest).
+The report's warnings (also printed by `ud2e match`) flag the silent failures: a deformation that made the
+Chamfer distance worse than the undeformed start, a degenerate map (few distinct target vertices), inputs
+with many components or a stray part, and inputs that do not stand upright or face +Z.
+`MatchResult.save` writes a result folder (`ud2e.match_files`).
 
 Shapes: source (V, 3), target (W, 3), decimated (V_d, 3), template (T, 3), correspondence (V,).
 """
@@ -18,18 +24,15 @@ Shapes: source (V, 3), target (W, 3), decimated (V_d, 3), template (T, 3), corre
 from __future__ import annotations
 
 import importlib.resources
-import json
 import os
-import shutil
-import tempfile
 import time
 from dataclasses import asdict, dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 import torch
 import trimesh
-from jaxtyping import Float, Int
 from scipy.spatial import cKDTree
 
 from ud2e.adapt import adapt_network
@@ -37,22 +40,20 @@ from ud2e.checkpoint import load_checkpoint
 from ud2e.config import RunConfig
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
-from ud2e.mesh.decimate import Decimation
-from ud2e.mesh.io import Mesh, load_mesh, save_mesh
-from ud2e.mesh.normalize import Normalization
-from ud2e.mesh.validate import validate_mesh
+from ud2e.maps import carry_attributes
+from ud2e.match_inputs import MeshInput, load_input
+from ud2e.mesh.checks import orientation_warnings
+from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
+from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame
+from ud2e.mesh.io import Mesh
 from ud2e.nn.model import UD2ENet
 from ud2e.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
 
-__all__ = [
-    "MatchOptions", "MatchResult", "Matcher", "check_result_folder", "default_checkpoint", "human_scale",
-    "write_match_result",
-]
+__all__ = ["MatchOptions", "MatchResult", "Matcher", "default_checkpoint", "human_scale"]
 
-REPORT_FORMAT = "ud2e-match-v1"
-TYPICAL_DIAGONAL = 1.9  # metres: bounding-box diagonal of a standing adult
-DIAGONAL_RANGE = (0.8, 3.0)  # bounding-box diagonals taken as already in metres
-RESULT_FILES = ("deformed.ply", "correspondence.txt", "report.json", "match.png")
+REPORT_FORMAT = "ud2e-match-v2"
+DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
+WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
 
 
 def default_checkpoint() -> Path:
@@ -75,7 +76,11 @@ class MatchOptions:
         arap_weight: ARAP weight of the refinement; None takes the checkpoint's `LossWeights.arap`.
         partial: one-sided Chamfer from the target (scans with holes) in both stages.
         seed: seeds the randomized Graclus of every hierarchy.
-        picture: render match.png.
+        picture: render match.png (when saved).
+        up_axis: the up axis of the source and the template ("y", "z", "x", "-y", "-z", "-x"), rotated onto
+            the network's +Y (`ud2e.mesh.frame`).
+        target_up_axis: the target's up axis; None: `up_axis`.
+        units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
     """
 
     template: Path | None = None
@@ -89,21 +94,27 @@ class MatchOptions:
     partial: bool = False
     seed: int = 0
     picture: bool = True
+    up_axis: str = "y"
+    target_up_axis: str | None = None
+    units: str = "auto"
 
     def __post_init__(self) -> None:
         if self.partial and self.adapt_steps > 0:
             raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
                              "combined with --partial / partial=True")
+        validate_frame(self.up_axis, self.units)
+        if self.target_up_axis is not None:
+            validate_frame(self.target_up_axis, self.units, what="target_up_axis")
 
 
 @dataclass(frozen=True)
 class MatchResult:
-    """One matched pair, in the inputs' own units.
+    """One matched pair, in the inputs' own frames and units (the deformed source in the target's).
 
     Attributes:
-        source: the validated source mesh (V vertices, in file order).
+        source: the validated source mesh (V vertices, in file order; STL corners merged).
         target: the validated target mesh or point cloud (W vertices).
-        deformed: (V, 3) the source deformed onto the target, in the target's frame.
+        deformed: (V, 3) the source deformed onto the target, in the target's frame and units.
         correspondence: (V,) nearest target vertex of every deformed source vertex.
         report: what report.json holds.
     """
@@ -114,61 +125,26 @@ class MatchResult:
     correspondence: np.ndarray
     report: dict
 
+    @cached_property
+    def target_to_source(self) -> np.ndarray:
+        """(W,) for every target vertex, the source vertex whose deformed position is nearest to it."""
+        return cKDTree(self.deformed).query(self.target.verts)[1].astype(np.int64)
 
-def human_scale(verts: Float[np.ndarray, "V 3"]) -> float:
-    """Factor bringing a mesh to human size: 1 when its bbox diagonal is in DIAGONAL_RANGE, else 1.9 m / diagonal."""
-    diagonal = float(np.linalg.norm(verts.max(axis=0) - verts.min(axis=0)))
-    if diagonal == 0.0:
-        raise ValueError(f"mesh has zero size: all {len(verts)} vertices are at {verts[0].tolist()}")
-    return 1.0 if DIAGONAL_RANGE[0] <= diagonal <= DIAGONAL_RANGE[1] else TYPICAL_DIAGONAL / diagonal
+    def to_source(self, values: np.ndarray) -> np.ndarray:
+        """Carry per-target-vertex values (W, ...) (labels, colours, UVs) onto the source: (V, ...)."""
+        return carry_attributes(values, self.correspondence, what="target values")
 
+    def to_target(self, values: np.ndarray) -> np.ndarray:
+        """Carry per-source-vertex values (V, ...) onto the target through `target_to_source`: (W, ...)."""
+        return carry_attributes(values, self.target_to_source, what="source values")
 
-def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:
-    """Chamfer distance (mean squared nearest distances, x->y plus y->x) in float64 with k-d trees."""
-    total = float(np.mean(cKDTree(y).query(x)[0] ** 2))
-    return total if one_sided else total + float(np.mean(cKDTree(x).query(y)[0] ** 2))
+    def save(self, folder: str | os.PathLike[str], *, overwrite: bool = False, picture: bool = True,
+             mesh_format: str | None = None, npy: bool = False) -> Path:
+        """Write the result folder (see `ud2e.match_files.write_match_result`); returns `folder`."""
+        from ud2e.match_files import write_match_result
 
-
-def _farthest_point_subsample(points: np.ndarray, count: int, seed: int) -> Decimation:
-    """`count` farthest-point samples of a point cloud; every point maps to its nearest sample."""
-    rng = np.random.default_rng(seed)
-    chosen = np.empty(count, dtype=np.int64)
-    chosen[0] = rng.integers(len(points))
-    distance = np.full(len(points), np.inf)
-    for i in range(1, count):
-        distance = np.minimum(distance, ((points - points[chosen[i - 1]]) ** 2).sum(axis=1))
-        chosen[i] = int(np.argmax(distance))
-    samples = points[chosen]
-    vertex_map = cKDTree(samples).query(points)[1].astype(np.int64)
-    return Decimation(verts=samples, faces=np.zeros((0, 3), dtype=np.int64), vertex_map=vertex_map)
-
-
-def _closest_points_on_mesh(
-    points: np.ndarray, verts: np.ndarray, faces: np.ndarray, *, candidates: int = 16, chunk: int = 65536
-) -> tuple[np.ndarray, np.ndarray]:
-    """Closest surface point of every query: (face index (P,), barycentric coordinates (P, 3)).
-
-    Candidate triangles are the `candidates` faces with the nearest centroids; the exact closest point on
-    each is computed (trimesh.triangles.closest_point) and the nearest kept.
-    """
-    triangles = verts[faces]  # (F, 3, 3)
-    k = min(candidates, len(faces))
-    tree = cKDTree(triangles.mean(axis=1))
-    face_index = np.empty(len(points), dtype=np.int64)
-    bary = np.empty((len(points), 3))
-    for start in range(0, len(points), chunk):
-        query = points[start : start + chunk]
-        _, cand = tree.query(query, k=k)
-        cand = cand.reshape(len(query), k)
-        repeated = np.repeat(query, k, axis=0)
-        closest = trimesh.triangles.closest_point(triangles[cand.ravel()], repeated)
-        distance = ((closest - repeated) ** 2).sum(axis=1).reshape(len(query), k)
-        best = distance.argmin(axis=1)
-        chosen = cand[np.arange(len(query)), best]
-        on_surface = closest.reshape(len(query), k, 3)[np.arange(len(query)), best]
-        face_index[start : start + chunk] = chosen
-        bary[start : start + chunk] = trimesh.triangles.points_to_barycentric(triangles[chosen], on_surface)
-    return face_index, bary
+        return write_match_result(self, folder, overwrite=overwrite, picture=picture, mesh_format=mesh_format,
+                                  npy=npy)
 
 
 class Matcher:
@@ -191,7 +167,7 @@ class Matcher:
         self.model = model.to(self.device).eval()
         self.config = config
         self.checkpoint = checkpoint
-        self._templates: dict[tuple[str, int], tuple[Mesh, PreparedShape, float, list[str]]] = {}
+        self._templates: dict[tuple, tuple[Mesh, PreparedShape, float, list[str]]] = {}
 
     @classmethod
     def from_checkpoint(
@@ -219,20 +195,13 @@ class Matcher:
 
     # ------------------------------------------------------------------------------------------ stages
 
-    def _load(self, path: Path, role: str, *, allow_point_cloud: bool) -> tuple[Mesh, list[str]]:
-        mesh = load_mesh(path)
-        mesh, report = validate_mesh(mesh.verts, mesh.faces, name=f"{role} {path}")
-        if mesh.is_point_cloud and not allow_point_cloud:
-            raise ValueError(f"{role} {path} is a point cloud (no faces); the {role} must be a triangle mesh")
-        return mesh, list(report.warnings)
-
-    def _prepare(self, mesh: Mesh, scale: float, seed: int, role: str) -> PreparedShape:
-        verts = mesh.verts * scale
+    def _prepare(self, mesh: Mesh, verts: np.ndarray, seed: int, role: str) -> PreparedShape:
+        """Prepare `mesh` with its vertices replaced by `verts` (in the network's frame and units)."""
         geometry = self.config.geometry
         generator = torch.Generator().manual_seed(seed)
         decimation = None
         if mesh.is_point_cloud and len(verts) > geometry.decimate_to:
-            decimation = _farthest_point_subsample(verts, geometry.decimate_to, seed)
+            decimation = farthest_point_subsample(verts, geometry.decimate_to, seed)
         try:
             return prepare_shape(
                 verts, mesh.faces, geometry, network_prepare=UD2ENet.prepare, generator=generator,
@@ -306,98 +275,119 @@ class Matcher:
         return float(alignment_chamfer(deformed, tgt.verts, partial=partial))
 
     def _template(
-        self, path: Path, seed: int, timings: dict[str, float]
+        self, path: Path, options: MatchOptions, timings: dict[str, float]
     ) -> tuple[Mesh, PreparedShape, float, list[str]]:
-        key = (str(path.resolve()), seed)
+        key = (str(path.resolve()), options.seed, options.up_axis, options.units)
         if key not in self._templates:
             clock = time.perf_counter()
-            mesh, warnings = self._load(path, "template", allow_point_cloud=False)
+            loaded = load_input(path, "template", allow_point_cloud=False)
+            mesh, warnings = loaded.mesh, list(loaded.warnings)
             if not trimesh.Trimesh(mesh.verts, mesh.faces, process=False).is_watertight:
                 warnings.append(f"template {path}: not watertight (the paper uses a watertight template)")
             timings["load"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            scale = human_scale(mesh.verts)
-            self._templates[key] = (mesh, self._prepare(mesh, scale, seed + 2, "template"), scale, warnings)
+            rot = up_axis_rotation(options.up_axis)
+            scale = input_scale(mesh.verts, options.units)
+            verts = scale * mesh.verts @ rot.T
+            warnings += orientation_warnings(verts, f"template {path}")
+            prepared = self._prepare(mesh, verts, options.seed + 2, "template")
+            warnings += [f"template {path}: {w}" for w in prepared.warnings]
+            self._templates[key] = (mesh, prepared, scale, warnings)
             timings["prepare"] += time.perf_counter() - clock
         return self._templates[key]
 
     # ------------------------------------------------------------------------------------------ public
 
-    def match(
-        self, source: str | os.PathLike[str], target: str | os.PathLike[str], options: MatchOptions | None = None
-    ) -> MatchResult:
+    def match(self, source: MeshInput, target: MeshInput, options: MatchOptions | None = None) -> MatchResult:
         """Match one pair; nothing is written.
 
         Args:
-            source: mesh file of the source (must have faces).
-            target: mesh or point-cloud file of the target.
-            options: stages and their settings.
+            source: the source: a mesh file, a `trimesh.Trimesh` or (verts, faces) arrays (must have faces).
+            target: the target: any of those, a `trimesh.PointCloud` or a (W, 3) array of points.
+            options: stages, frames, units and their settings.
 
         Returns:
-            MatchResult in the inputs' units, with the report (timings except writing).
+            MatchResult in the inputs' frames and units, with the report (timings except writing).
 
         Raises:
             ValueError: unreadable or invalid inputs (empty, non-finite, a point-cloud source or template).
+            TypeError: an input of no accepted type.
         """
         options = MatchOptions() if options is None else options
-        source, target = Path(source), Path(target)
         timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation"), 0.0)
         clock = time.perf_counter()
-        src_mesh, warnings = self._load(source, "source", allow_point_cloud=False)
-        tgt_mesh, tgt_warnings = self._load(target, "target", allow_point_cloud=True)
-        warnings += tgt_warnings
+        src_in = load_input(source, "source", allow_point_cloud=False)
+        tgt_in = load_input(target, "target", allow_point_cloud=True)
+        src_mesh, tgt_mesh = src_in.mesh, tgt_in.mesh
+        warnings = [*src_in.warnings, *tgt_in.warnings]
         timings["load"] += time.perf_counter() - clock
 
         clock = time.perf_counter()
-        scale = human_scale(src_mesh.verts)
-        src = self._prepare(src_mesh, scale, options.seed, "source")
-        tgt = self._prepare(tgt_mesh, scale, options.seed + 1, "target")
+        target_up = options.target_up_axis or options.up_axis
+        src_rot, tgt_rot = up_axis_rotation(options.up_axis), up_axis_rotation(target_up)
+        src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
+        src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
+        warnings += orientation_warnings(src_verts, f"source {src_in.name}")
+        warnings += orientation_warnings(tgt_verts, f"target {tgt_in.name}", option="--target-up-axis")
+        src = self._prepare(src_mesh, src_verts, options.seed, "source")
+        tgt = self._prepare(tgt_mesh, tgt_verts, options.seed + 1, "target")
+        warnings += [f"source {src_in.name}: {w}" for w in src.warnings]
+        warnings += [f"target {tgt_in.name}: {w}" for w in tgt.warnings]
         timings["prepare"] += time.perf_counter() - clock
 
-        report: dict = {"format": REPORT_FORMAT, "source": str(source), "target": str(target)}
+        report: dict = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
+                        "source_format": None if src_in.path is None else src_in.path.suffix.lower()}
+        stage_scales = {"source->target": tgt_scale}
         if options.template is None:
             deformed, stages = self._deform(src, tgt, options, timings)
             stages = {"source->target": stages}
         else:
-            tpl_mesh, tpl, tpl_scale, tpl_warnings = self._template(Path(options.template), options.seed, timings)
+            tpl_mesh, tpl, tpl_scale, tpl_warnings = self._template(Path(options.template), options, timings)
             warnings += tpl_warnings
             on_source, to_source = self._deform(tpl, src, options, timings)
             on_target, to_target = self._deform(tpl, tgt, options, timings)
             clock = time.perf_counter()
-            face, bary = _closest_points_on_mesh(src.verts, on_source, tpl_mesh.faces)
+            face, bary = closest_points_on_mesh(src.verts, on_source, tpl_mesh.faces)
             deformed = np.einsum("pk,pkd->pd", bary, on_target[tpl_mesh.faces[face]])
             timings["deformation"] += time.perf_counter() - clock
             stages = {"template->source": to_source, "template->target": to_target}
+            stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
             report["template"] = {"path": str(options.template), "vertices": len(tpl_mesh.verts),
                                   "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
-        deformed = deformed / scale
+        deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
         correspondence = cKDTree(tgt_mesh.verts).query(deformed)[1].astype(np.int64)
-        centred = src_mesh.verts - (src.center - tgt.center) / scale
+        centred = ((src_verts - src.center + tgt.center) / tgt_scale) @ tgt_rot
 
-        for stage in stages.values():  # back to input units: Chamfer is a squared distance, ARAP a distance
+        for name, stage in stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
             for values in stage.values():
-                for name in values:
-                    if name.startswith(("chamfer", "arap_before", "arap_after")):
-                        values[name] /= scale ** (2 if name.startswith("chamfer") else 1)
+                for key in values:
+                    if key.startswith(("chamfer", "arap_before", "arap_after")):
+                        values[key] /= stage_scales[name] ** (2 if key.startswith("chamfer") else 1)
         chamfer = {"before": _chamfer_np(centred, tgt_mesh.verts), "after": _chamfer_np(deformed, tgt_mesh.verts),
-                   "units": "input units squared", "before_is": "source centred on the target's centre"}
+                   "units": "target units squared", "before_is": "source centred on the target's centre"}
         if options.partial:
             chamfer["one_sided_before"] = _chamfer_np(tgt_mesh.verts, centred, one_sided=True)
             chamfer["one_sided_after"] = _chamfer_np(tgt_mesh.verts, deformed, one_sided=True)
+        warnings += _map_warnings(chamfer, correspondence, tgt_mesh.verts, options.partial)
         report.update({
             "checkpoint": {"path": None if self.checkpoint is None else str(self.checkpoint),
                            "config_name": self.config.name},
             "vertices": {"source": len(src_mesh.verts), "source_decimated": len(src.decimation.verts),
                          "target": len(tgt_mesh.verts), "target_decimated": len(tgt.decimation.verts),
-                         "source_nodes": int(src.prepared.nodes.shape[0])},
+                         "source_nodes": int(src.prepared.nodes.shape[0]),
+                         "distinct_target_vertices": int(len(np.unique(correspondence)))},
             "target_is_point_cloud": tgt_mesh.is_point_cloud,
-            "units": {"unit_scale": scale, "rescaled": scale != 1.0,
+            "frame": {"source_up_axis": options.up_axis, "target_up_axis": target_up,
+                      "network": "metres, Y up, facing +Z"},
+            "units": {"option": options.units, "source_scale": src_scale, "target_scale": tgt_scale,
+                      "rescaled": src_scale != 1.0 or tgt_scale != 1.0,
                       "source_bbox_diagonal": float(np.linalg.norm(np.ptp(src_mesh.verts, axis=0))),
-                      "note": "the pair was scaled by unit_scale for the network (model trained in metres); "
-                              "outputs and Chamfer distances are in the input units"},
+                      "target_bbox_diagonal": float(np.linalg.norm(np.ptp(tgt_mesh.verts, axis=0))),
+                      "note": "each input was scaled by its own factor for the network (model trained in "
+                              "metres); outputs and Chamfer distances are in the target's units"},
             "chamfer": chamfer,
             "stages": stages,
-            "stage_chamfer": "on the decimated meshes, input units squared; "
+            "stage_chamfer": "on the decimated meshes, in the units of the stage's fixed shape, squared; "
                              + ("one-sided, target -> deformed (--partial)" if options.partial else "symmetric"),
             "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
             "timings_s": timings,
@@ -406,65 +396,25 @@ class Matcher:
         return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report)
 
 
-def _is_match_result(folder: Path) -> bool:
-    return folder.is_dir() and ((folder / "report.json").is_file() or not any(folder.iterdir()))
+def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:
+    """Chamfer distance (mean squared nearest distances, x->y plus y->x) in float64 with k-d trees."""
+    total = float(np.mean(cKDTree(y).query(x)[0] ** 2))
+    return total if one_sided else total + float(np.mean(cKDTree(x).query(y)[0] ** 2))
 
 
-def check_result_folder(folder: Path) -> None:
-    """Refuse to overwrite anything but an earlier match result (or an empty folder)."""
-    if folder.exists() and not _is_match_result(folder):
-        raise ValueError(f"output {folder} exists and is not a ud2e match result (no report.json); choose another")
-
-
-def write_match_result(result: MatchResult, out_dir: str | os.PathLike[str], *, picture: bool = True) -> Path:
-    """Write a result folder atomically: into a temporary sibling, then moved into place once complete.
-
-    An existing result folder at `out_dir` is replaced only after the new one is complete; on failure it is
-    left as it was and the temporary folder is removed.
-
-    Returns:
-        `out_dir`.
-    """
-    from ud2e.viz.match_picture import render_match_picture
-    from ud2e.viz.render import position_colors
-
-    out_dir = Path(out_dir)
-    check_result_folder(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=out_dir.parent))
-    try:
-        clock = time.perf_counter()
-        save_mesh(tmp / "deformed.ply", result.deformed, result.source.faces, position_colors(result.source.verts))
-        np.savetxt(tmp / "correspondence.txt", result.correspondence, fmt="%d")
-        write_s = time.perf_counter() - clock
-        picture_s = 0.0
-        if picture:
-            clock = time.perf_counter()
-            render_match_picture(
-                tmp / "match.png", result.source, result.target, result.deformed,
-                title=f"{Path(result.report['source']).name} -> {Path(result.report['target']).name}",
-            )
-            picture_s = time.perf_counter() - clock
-        report = dict(result.report, timings_s={**result.report["timings_s"], "write": write_s, "picture": picture_s})
-        (tmp / "report.json").write_text(json.dumps(report, indent=2) + "\n")
-        _replace_folder(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
-
-
-def _replace_folder(new: Path, final: Path) -> None:
-    if not final.exists():
-        os.replace(new, final)
-        return
-    check_result_folder(final)
-    old = Path(tempfile.mkdtemp(prefix=".old-", dir=final.parent))
-    os.replace(final, old / final.name)
-    try:
-        os.replace(new, final)
-    except OSError:
-        os.replace(old / final.name, final)  # put the earlier result back
-        raise
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
+def _map_warnings(chamfer: dict, correspondence: np.ndarray, target: np.ndarray, partial: bool) -> list[str]:
+    """A deformation that made the match worse than the undeformed start, and a collapsed map."""
+    warnings = []
+    key = "one_sided_" if partial else ""
+    before, after = chamfer[f"{key}before"], chamfer[f"{key}after"]
+    num_target = len(target)
+    noise = 1e-10 * float(np.sum(np.ptp(target, axis=0) ** 2))  # float round-off on a perfect match
+    if after > WORSE_FACTOR * before + noise:
+        warnings.append(f"the deformation made the Chamfer distance worse than the undeformed source ({before:.4g} "
+                        f"-> {after:.4g}): the pair may be far from what the model knows (human bodies in "
+                        "metres, Y up, facing +Z); check units and axes, or try --adapt / --refine")
+    distinct = len(np.unique(correspondence))
+    if distinct < DEGENERATE_SHARE * min(len(correspondence), num_target):
+        warnings.append(f"the map is degenerate: the {len(correspondence)} source vertices go to only {distinct} "
+                        f"distinct target vertices of {num_target}; check units and axes (--units, --up-axis)")
+    return warnings

@@ -188,3 +188,33 @@ def test_default_checkpoint_is_used_or_required(files, tmp_path, capsys, monkeyp
     monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: ckpt)
     assert run_cli("transfer", good, good, good, "-o", tmp_path / "b") == 0
     assert (tmp_path / "b" / "B1.ply").is_file()
+
+
+def test_retrieve_skips_a_bad_candidate_with_a_warning(files, tmp_path, capsys):
+    """Before: one unreadable candidate aborted the whole retrieval."""
+    root, ckpt = files
+    cands = tmp_path / "cands"
+    cands.mkdir()
+    for path in (root / "cands").iterdir():
+        (cands / path.name).write_bytes(path.read_bytes())
+    (cands / "broken.ply").write_bytes(b"ply\nthis is not a mesh\n")
+    out = tmp_path / "ret"
+    assert run_cli("retrieve", root / "query.ply", "--candidates", cands, "-k", 2, "-o", out, "--checkpoint",
+                   ckpt) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if "ud2e retrieve:" in line]  # not the bar
+    assert len(err) == 1 and err[0].startswith("ud2e retrieve: warning: skipped candidate ")
+    report = json.loads((out / "retrieval.json").read_text())
+    assert report["num_candidates"] == 4 and len(report["skipped"]) == 1
+    assert report["results"][0]["name"] == "sphere"
+
+
+def test_latent_commands_check_the_output_before_any_work(files, tmp_path, capsys):
+    """Before: -o below a regular file raised FileExistsError (interpolate) after the computation."""
+    root, ckpt = files
+    (tmp_path / "file").write_text("in the way")
+    good = root / "query.ply"
+    for argv in (("interpolate", good, good), ("transfer", good, good, good),
+                 ("retrieve", good, "--candidates", root / "cands")):
+        assert run_cli(*argv, "-o", tmp_path / "file" / "out", "--checkpoint", ckpt) == 2
+        assert "is a file, not a folder" in one_error_line(capsys, argv[0])
+    assert (tmp_path / "file").read_text() == "in the way"

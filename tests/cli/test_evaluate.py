@@ -64,8 +64,24 @@ def test_synthetic_outputs_and_identity_known_answer(data, capsys):
     for key, value in report["means"]["identity"].items():  # the model is the identity at initialization
         assert value > 1.0
         assert report["means"]["model"][key] == pytest.approx(value, rel=1e-5)
-    assert "identity:" in out and "per pair" in out
+    assert "identity:" in out and "3 pairs (" in out and "2 reconstructions (" in out
     assert "| model |" in (out_dir / "metrics.md").read_text()
+
+
+def test_max_pairs_bounds_the_reconstructions_too_and_the_bundled_model_is_the_default(data, capsys, monkeypatch):
+    """Before, --max-pairs 1 still reconstructed every other shape (79 on FAUST), and --checkpoint was required."""
+    import ud2e.match
+
+    monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: data / "tiny.pt")  # stands in for the bundled one
+    out_dir = data / "out_bounded"
+    code, out, err = _run(capsys, "--data", data / "synth", "--max-pairs", 1, "--geodesic", "none", "-o", out_dir)
+    assert code == 0, err
+    report = json.loads((out_dir / "metrics.json").read_text())
+    assert report["counts"] == {"pairs": 1, "reconstructions": 1}
+    assert report["checkpoint"]["path"] == str(data / "tiny.pt")
+    seconds = report["seconds"]
+    assert seconds["correspondence"] + seconds["reconstruction"] == pytest.approx(seconds["total"], rel=0.05)
+    assert "1 pairs (" in out and "1 reconstructions (" in out
 
 
 def test_intra_and_inter_pairs_follow_subjects(data, capsys):
@@ -87,7 +103,7 @@ def test_intra_and_inter_pairs_follow_subjects(data, capsys):
     [
         (("--data", "scans"), "no ground truth"),
         (("--data", "synth", "--pairs", "intra"), "no intra pairs"),
-        (("--data", "synth", "--pairs", "cross"), "pairs must be one of"),
+        (("--data", "synth", "--pairs", "cross"), "invalid choice: 'cross'"),
         (("--data", "synth", "--checkpoint", "missing.pt"), "does not exist"),
         (("--data", "synth", "--template-index", 9), "template_index"),
         (("--data", "synth", "--max-pairs", 0), "--max-pairs must be >= 1"),

@@ -9,19 +9,12 @@ import trimesh
 
 from ud2e.checkpoint import save_checkpoint
 from ud2e.cli import main
-from ud2e.config import GeometryConfig, ModelConfig, RunConfig
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.io import load_mesh, save_mesh
 from ud2e.nn.model import UD2ENet
+from tests.synthetic_pairs import match_config
 
-TINY = RunConfig(
-    name="tiny",
-    model=ModelConfig(
-        channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16, extrinsic_hidden=(16, 16),
-        decoder_channels=8, head_hidden=8,
-    ),
-    geometry=GeometryConfig(decimate_to=300),
-)
+TINY = match_config(decimate_to=300)
 REPORT_KEYS = {
     "format", "source", "target", "checkpoint", "vertices", "target_is_point_cloud", "units", "chamfer", "stages",
     "stage_chamfer", "options", "timings_s", "warnings",
@@ -40,7 +33,7 @@ def data(tmp_path_factory):
     save_mesh(root / "sphere.ply", verts, faces)
     save_mesh(root / "ellipsoid.off", verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2], faces)
     capsule = trimesh.creation.capsule(height=1.2, radius=0.25, count=[12, 12])
-    c_verts = np.asarray(capsule.vertices)
+    c_verts = np.asarray(capsule.vertices)[:, [0, 2, 1]] * [1, 1, -1]  # stood up along Y, as the model expects
     a = np.radians(25.0)
     rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     save_mesh(root / "capsule.ply", c_verts, capsule.faces)
@@ -87,8 +80,8 @@ def test_single_pair_writes_every_output(data, tmp_path, capsys):
     # Known answer: an untrained model predicts identity transforms, so the deformed source is the centred
     # source moved to the target's centre (centres of the decimated meshes, in the rescaled units).
     target = verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2]
-    scale = report["units"]["unit_scale"]
-    expected = verts - _center(verts, faces, scale) + _center(target, faces, scale)
+    s, t = report["units"]["source_scale"], report["units"]["target_scale"]
+    expected = (s / t) * (verts - _center(verts, faces, s)) + _center(target, faces, t)
     np.testing.assert_allclose(deformed.verts, expected, atol=1e-5)
     nearest = np.argmin(((deformed.verts[:, None] - target[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(correspondence, nearest)
@@ -153,7 +146,7 @@ def test_batch_with_relative_paths_keeps_line_order(data, tmp_path, capsys):
     out = tmp_path / "out"
     code, stdout, err = _run(capsys, "--pairs", pairs, "-o", out, "--checkpoint", root / "tiny.pt", "--no-picture")
     assert (code, err) == (0, [])
-    assert sorted(p.name for p in out.iterdir()) == ["0000", "0001", "0002"]
+    assert sorted(p.name for p in out.iterdir()) == ["0000", "0001", "0002", "index.tsv"]
     sources = [json.loads((out / f"{i:04d}" / "report.json").read_text())["source"] for i in range(3)]
     assert [s.split("/")[-1] for s in sources] == ["sphere.ply", "capsule.ply", "ellipsoid.off"]
     assert "3 of 3 pairs matched" in stdout
@@ -169,8 +162,8 @@ def test_batch_continues_past_a_bad_pair(data, tmp_path, capsys):
     assert code == 2
     assert len(err) == 2
     assert err[0].startswith("ud2e match: error: pair 0001 (line 2): ") and "non-finite" in err[0]
-    assert err[1] == "ud2e match: error: 2 of 3 pairs matched; failed: 0001 (line 2)"
-    assert sorted(p.name for p in out.iterdir()) == ["0000", "0002"]
+    assert err[1].startswith("ud2e match: error: 2 of 3 pairs matched; failed: 0001 (line 2); run the same command")
+    assert sorted(p.name for p in out.iterdir()) == ["0000", "0002", "index.tsv"]
 
 
 @pytest.mark.parametrize(
@@ -233,7 +226,8 @@ def test_bad_input_exits_2_with_one_line_and_keeps_earlier_results(data, tmp_pat
     elif case == "unbalanced_quote":
         pairs.write_text(f"'{good[0]} {good[1]}\n")
     target = batch_out if case in ("malformed_pairs", "unbalanced_quote") else out
-    code, _, err = _run(capsys, *args, "-o", target, *checkpoint, "--no-picture")
+    overwrite = [] if target == batch_out else ["--overwrite"]  # so that the run gets as far as its error
+    code, _, err = _run(capsys, *args, "-o", target, *checkpoint, "--no-picture", *overwrite)
     assert code == 2
     assert len(err) == 1, err
     assert err[0].startswith("ud2e match: error: ")

@@ -234,8 +234,8 @@ def test_obj_errors_name_the_line(tmp_path):
 
 
 def test_unknown_suffix_is_refused(tmp_path, shuffled_sphere):
-    with pytest.raises(ValueError, match=r"suffix must be one of .*'\.stl'"):
-        save_mesh(tmp_path / "sphere.stl", *shuffled_sphere)
+    with pytest.raises(ValueError, match=r"suffix must be one of .*'\.stl'.*got '\.xyz'"):
+        save_mesh(tmp_path / "sphere.xyz", *shuffled_sphere)
     assert not list(tmp_path.iterdir())
 
 

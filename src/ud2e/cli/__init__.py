@@ -10,31 +10,54 @@ import argparse
 import importlib
 import sys
 
-from ud2e.cli.common import UsageError
+from ud2e import __version__
+from ud2e.cli.common import DefaultsHelpFormatter, UsageError
 
 COMMANDS = ("demo", "match", "synth", "train", "retrieve", "transfer", "interpolate", "evaluate", "ablate")
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (`ud2e CMD: error: ...`) and exit code 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ud2e", description="UD2E-Net: unsupervised dense shape correspondence")
+    parser = OneLineParser(
+        prog="ud2e", description="UD2E-Net: unsupervised dense shape correspondence. The bundled model expects "
+        "human bodies in metres, Y up, facing +Z (see `ud2e match --help` for other units and axes).",
+        formatter_class=DefaultsHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"ud2e {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         module = importlib.import_module(f"ud2e.cli.{name}")
         p = module.add_parser(sub)
+        p.formatter_class = DefaultsHelpFormatter
         p.set_defaults(func=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as done:  # --help, --version, or a usage error already printed as one line
+        return done.code if isinstance(done.code, int) else 2
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError) as err:
+    except ValueError as err:
         message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         print(f"ud2e {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the commands name the user's paths themselves; this is the last net
+        from ud2e.outputs import describe_os_error
+
+        where = f" ({err.filename})" if err.filename else ""
+        print(f"ud2e {args.command}: error: {describe_os_error(err)}{where}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ud2e {args.command}: interrupted", file=sys.stderr)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ud2e.cli.common import UsageError, pick_device, set_threads
+from ud2e.cli.common import UsageError, add_device_argument, add_threads_argument, pick_device, set_threads
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -17,9 +17,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--eval-data", default=None, help="evaluation spec (default: hold out the last tenth of --data)")
     p.add_argument("--max-pairs", type=int, default=20, help="evaluated pairs (and reconstructions) per variant")
     p.add_argument("--seed", type=int, default=None, help="training seed of every variant (default: the config's)")
-    p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--device", default="auto")
-    p.add_argument("--quiet", action="store_true")
+    add_threads_argument(p)
+    add_device_argument(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
 
 

@@ -5,13 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ud2e.cli.common import set_threads
+from ud2e.cli.common import add_threads_argument, set_threads
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the main job on bundled inputs and write a picture")
     p.add_argument("--out", default="demo_out", help="output folder")
-    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier demo result in --out (only ud2e's own files; anything else is kept)")
+    add_threads_argument(p)
     return p
 
 
@@ -19,6 +21,6 @@ def run(args: argparse.Namespace) -> int:
     from ud2e.demo import run_demo
 
     set_threads(args.threads)
-    for line in run_demo(Path(args.out)):
+    for line in run_demo(Path(args.out), overwrite=args.overwrite):
         print(line)
     return 0

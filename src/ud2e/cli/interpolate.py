@@ -11,10 +11,9 @@ the frames are written back in the input units.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from ud2e.cli.common import UsageError
-from ud2e.cli.latent_common import add_common_arguments, network_scale, open_model, read_mesh
+from ud2e.cli.latent_common import add_common_arguments, check_out, make_out, network_scale, open_model, read_mesh
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -22,7 +21,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("t0", help="shape at t = 0")
     p.add_argument("t1", help="shape at t = 1")
     p.add_argument("--source", default=None, help="mesh that is deformed (default: T0)")
-    p.add_argument("--steps", type=int, default=5, help="frames, both ends included (>= 2, default 5)")
+    p.add_argument("--steps", type=int, default=5, help="frames, both ends included (>= 2)")
     add_common_arguments(p)
     return p
 
@@ -30,10 +29,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from ud2e.apps import blend_weights, global_embedding, interpolate, prepare_mesh
     from ud2e.mesh.io import save_mesh
+    from ud2e.outputs import output_errors
     from ud2e.viz.render import Panel, position_colors, render_panels
 
     if args.steps < 2:
         raise UsageError(f"--steps must be >= 2, got {args.steps}")
+    out = check_out(args)
     ts = blend_weights(args.steps)
     t0_mesh, t0_fixed = read_mesh(args.t0)
     t1_mesh, t1_fixed = read_mesh(args.t1)
@@ -47,17 +48,17 @@ def run(args: argparse.Namespace) -> int:
     t0, t1 = prepare(t0_fixed), prepare(t1_fixed)
     source = t0 if args.source is None else prepare(src_fixed)
     h0, h1 = global_embedding(model, t0), global_embedding(model, t1)
-    frames = [f / scale for f in interpolate(model, source, h0, h1, ts, centers=(t0.center, t1.center))]
+    frames = [f / scale for f in interpolate(model, source, h0, h1, ts, centers=(t0.center, t1.center), targets=(t0, t1))]
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_out(out)
     width = max(2, len(str(len(frames) - 1)))
     colors = position_colors(src_mesh.verts)
     panels = [Panel(t0_mesh.verts, t0_mesh.faces, position_colors(t0_mesh.verts), "T0")]
-    for i, (t, verts) in enumerate(zip(ts, frames)):
-        save_mesh(out / f"interp_{i:0{width}d}.ply", verts, src_mesh.faces)
-        panels.append(Panel(verts, src_mesh.faces, colors, f"t = {t:.2f}"))
-    panels.append(Panel(t1_mesh.verts, t1_mesh.faces, position_colors(t1_mesh.verts), "T1"))
-    render_panels(panels, out / "interpolation.png", panel_size=2.2)
+    with output_errors(out):
+        for i, (t, verts) in enumerate(zip(ts, frames)):
+            save_mesh(out / f"interp_{i:0{width}d}.ply", verts, src_mesh.faces)
+            panels.append(Panel(verts, src_mesh.faces, colors, f"t = {t:.2f}"))
+        panels.append(Panel(t1_mesh.verts, t1_mesh.faces, position_colors(t1_mesh.verts), "T1"))
+        render_panels(panels, out / "interpolation.png", panel_size=2.2)
     print(f"wrote {len(frames)} meshes interp_*.ply and {out / 'interpolation.png'}")
     return 0

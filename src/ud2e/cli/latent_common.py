@@ -7,16 +7,34 @@ import json
 import os
 from pathlib import Path
 
-from ud2e.cli.common import UsageError, pick_device, set_threads
+from ud2e.cli.common import UsageError, add_device_argument, add_threads_argument, pick_device, set_threads
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Options every latent-space command takes: output folder, checkpoint, seed, device, threads."""
-    p.add_argument("-o", "--out", required=True, help="output folder (created)")
-    p.add_argument("--checkpoint", default=None, help="trained checkpoint (default: the package's default one)")
+    p.add_argument("-o", "--out", required=True,
+                   help="output folder (created; only this command's own files in it are replaced)")
+    p.add_argument("--checkpoint", default=None, help="trained checkpoint (default: the bundled model)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchy of every shape")
-    p.add_argument("--device", default="auto")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    add_device_argument(p)
+    add_threads_argument(p)
+
+
+def check_out(args: argparse.Namespace) -> Path:
+    """The output folder, checked before any work (a file in the way, no permission, read-only)."""
+    from ud2e.outputs import check_output_folder
+
+    out = Path(args.out)
+    check_output_folder(out, overwrite=True, option="-o")
+    return out
+
+
+def make_out(out: Path) -> None:
+    """Create the output folder (normal permissions), naming it in any error."""
+    from ud2e.outputs import output_errors
+
+    with output_errors(out):
+        out.mkdir(parents=True, exist_ok=True)
 
 
 def resolve_checkpoint(value: str | None) -> Path:
@@ -61,5 +79,8 @@ def network_scale(verts) -> float:
 def write_json(path: Path, data: dict) -> None:
     """Write JSON atomically (temporary file in the same folder, then rename)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(json.dumps(data, indent=2) + "\n")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)

@@ -1,83 +1,82 @@
 """`ud2e match`: dense correspondence between two meshes, or between the pairs listed in a file.
 
     ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
-               [--latent-steps N] [--refine N] [--quiet]
+               [--latent-steps N] [--refine N] [--up-axis AXIS] [--units U] [--overwrite] [--quiet]
     ud2e match --pairs PAIRS.txt -o OUT ...
 
-One pair writes its result folder at OUT; a pairs file (one "SOURCE TARGET" per line, paths relative to the
-file, blank lines and # comments allowed) writes OUT/0000, OUT/0001, ... in line order, with the model loaded
-once. A bad pair in a batch does not stop it: its error is printed as one line, the other pairs go on, and the
-command ends with a summary line and exit code 2. Errors that concern the whole batch (the pairs file, the
-checkpoint, the options) stop it before any pair is matched. Every folder is written atomically, so earlier
-results in OUT stay intact whatever fails.
+One pair writes its result folder at OUT (`ud2e.match_files`); OUT must not exist or be empty, unless
+--overwrite (which replaces only ud2e's own files there). A pairs file writes OUT/0000, OUT/0001, ... with
+the model loaded once, resumably (`ud2e.cli.match_batch`). The output location is checked before any work.
+Warnings (a worse Chamfer than the start, a degenerate map, loose or stray parts, a body that is not
+upright) are printed on stderr, one line each, and kept in report.json; --quiet keeps them out of stderr.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import shlex
-import sys
 from pathlib import Path
 
-from ud2e.cli.common import UsageError, pick_device, set_threads
+from ud2e.cli.common import UsageError, add_device_argument, add_threads_argument, pick_device, print_warnings
+from ud2e.cli.common import set_threads
+from ud2e.cli.match_batch import plan_batch, read_pairs, run_batch
+
+__all__ = ["add_parser", "read_pairs", "run"]
+
+AXES = ("y", "z", "x", "-y", "-z", "-x")
+UNITS = ("auto", "m", "cm", "mm", "in")
+FORMATS = ("ply", "obj", "off", "stl")
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser("match", help="dense correspondence between two meshes (or a list of pairs)")
-    p.add_argument("inputs", nargs="*", metavar="SOURCE TARGET", help="source mesh and target mesh or point cloud")
+    p = sub.add_parser(
+        "match", help="dense correspondence between two meshes (or a list of pairs)",
+        description="Match SOURCE onto TARGET. The model expects human bodies in metres, Y up, facing +Z; "
+                    "--units and --up-axis bring other inputs into that frame, and the outputs stay in the "
+                    "target's own frame and units.",
+    )
+    p.add_argument("inputs", nargs="*", metavar="SOURCE TARGET",
+                   help="source mesh and target mesh or point cloud (PLY, OBJ, OFF, STL, ...)")
     p.add_argument("-o", "--out", required=True, help="result folder (with --pairs: folder of result folders)")
-    p.add_argument("--pairs", default=None, help="file with one 'SOURCE TARGET' per line")
-    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled one)")
-    p.add_argument("--template", default=None, help="watertight mesh to match through (real scans)")
+    p.add_argument("--pairs", default=None, metavar="FILE",
+                   help="file with one 'SOURCE TARGET' per line, instead of SOURCE TARGET; relative paths are "
+                        "relative to the pairs file's folder (not the current one), quote paths with spaces, "
+                        "# starts a comment; pairs already done in OUT are skipped (default: no pairs file)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier result in OUT (only ud2e's own files; anything else is kept); with "
+                        "--pairs, redo every pair instead of skipping those already done")
+    p.add_argument("--format", choices=FORMATS, default=None,
+                   help="format of the deformed mesh (default: the source's format, PLY for any other)")
+    p.add_argument("--npy", action="store_true", help="also write the map as correspondence.npy (int64)")
+    p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
+    p.add_argument("--template", default=None, help="watertight mesh to match through, for real scans "
+                                                     "(default: none, a direct match)")
+    p.add_argument("--up-axis", choices=AXES, default="y",
+                   help="up axis of the source (and template); rotated onto the model's Y up (z: a Z-up body "
+                        "facing -Y ends up facing +Z)")
+    p.add_argument("--target-up-axis", choices=AXES, default=None,
+                   help="up axis of the target (default: the same as --up-axis)")
+    p.add_argument("--units", choices=UNITS, default="auto",
+                   help="units of the inputs; auto takes an input whose bounding-box diagonal is 0.8-3 as metres "
+                        "and scales any other to a 1.9 m body, each input on its own")
     p.add_argument("--adapt", type=int, default=0, metavar="N",
-                   help="Adam steps fine-tuning a copy of the network on the pair (slow: about 0.25 s each on 2 cores)")
-    p.add_argument("--adapt-lr", type=float, default=1e-3)
-    p.add_argument("--latent-steps", type=int, default=0, help="Adam steps on the target's global feature")
-    p.add_argument("--latent-lr", type=float, default=1e-2)
-    p.add_argument("--refine", type=int, default=0, metavar="N", help="Adam steps on the node transforms")
-    p.add_argument("--refine-lr", type=float, default=2e-3)
-    p.add_argument("--arap-weight", type=float, default=None, help="ARAP weight of --refine (default: checkpoint's)")
+                   help="Adam steps fine-tuning a copy of the network on the pair (slow: about 0.25 s each on "
+                        "2 cores; 0: off)")
+    p.add_argument("--adapt-lr", type=float, default=1e-3, help="learning rate of --adapt")
+    p.add_argument("--latent-steps", type=int, default=0, metavar="N",
+                   help="Adam steps on the target's global feature (0: off)")
+    p.add_argument("--latent-lr", type=float, default=1e-2, help="learning rate of --latent-steps")
+    p.add_argument("--refine", type=int, default=0, metavar="N", help="Adam steps on the node transforms (0: off)")
+    p.add_argument("--refine-lr", type=float, default=2e-3, help="learning rate of --refine")
+    p.add_argument("--arap-weight", type=float, default=None,
+                   help="ARAP weight of --refine (default: the checkpoint's)")
     p.add_argument("--partial", action="store_true", help="one-sided Chamfer from the target (scans with holes)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchies")
     p.add_argument("--no-picture", action="store_true", help="do not render match.png")
-    p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--quiet", action="store_true", help="no progress bar (shown during --adapt)")
+    add_threads_argument(p)
+    add_device_argument(p)
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (shown during --adapt) and no warnings on stderr (report.json keeps them)")
     return p
-
-
-def read_pairs(path: str | os.PathLike[str]) -> list[tuple[Path, Path, int]]:
-    """Parse a pairs file: one `SOURCE TARGET` per line, `#` comments and blank lines allowed.
-
-    Paths are taken relative to the pairs file's folder unless absolute; quote a path with spaces.
-
-    Returns:
-        (source, target, line number) per pair, in file order.
-
-    Raises:
-        ValueError: unreadable file, a line that is not two paths (naming its line number), or no pairs.
-    """
-    path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as err:
-        raise ValueError(f"cannot read pairs file {path}: {err}") from None
-    pairs = []
-    for number, line in enumerate(lines, start=1):
-        try:
-            fields = shlex.split(line, comments=True)
-        except ValueError as err:
-            raise ValueError(f"{path}:{number}: malformed pairs line ({err}): {line.strip()!r}") from None
-        if not fields:
-            continue
-        if len(fields) != 2:
-            raise ValueError(f"{path}:{number}: expected 'SOURCE TARGET', got {len(fields)} fields: {line.strip()!r}")
-        source, target = (Path(f) if Path(f).is_absolute() else path.parent / f for f in fields)
-        pairs.append((source, target, number))
-    if not pairs:
-        raise ValueError(f"pairs file {path} lists no pairs")
-    return pairs
 
 
 def _options(args: argparse.Namespace):
@@ -101,7 +100,7 @@ def _options(args: argparse.Namespace):
         template=template, adapt_steps=args.adapt, adapt_lr=args.adapt_lr, latent_steps=args.latent_steps,
         latent_lr=args.latent_lr, refine_steps=args.refine,
         refine_lr=args.refine_lr, arap_weight=args.arap_weight, partial=args.partial, seed=args.seed,
-        picture=not args.no_picture,
+        picture=not args.no_picture, up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units,
     )
 
 
@@ -111,7 +110,8 @@ def _summary(folder: Path, report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ud2e.match import Matcher, check_result_folder, write_match_result
+    from ud2e.match import Matcher, default_checkpoint
+    from ud2e.outputs import check_output_folder
 
     set_threads(args.threads)
     if args.pairs is None and len(args.inputs) != 2:
@@ -119,36 +119,26 @@ def run(args: argparse.Namespace) -> int:
     if args.pairs is not None and args.inputs:
         raise UsageError(f"give either SOURCE TARGET or --pairs, not both (got {len(args.inputs)} paths and --pairs)")
     options = _options(args)
+    device = pick_device(args.device)
     out = Path(args.out)
-    if args.pairs is None:
-        check_result_folder(out)
-        pairs = [(Path(args.inputs[0]), Path(args.inputs[1]), None)]
-    else:
-        pairs = read_pairs(args.pairs)
-        if out.exists() and not out.is_dir():
-            raise UsageError(f"-o {out} exists and is not a folder")
-    matcher = Matcher.from_checkpoint(args.checkpoint, device=pick_device(args.device), progress=not args.quiet)
+    checkpoint = Path(args.checkpoint) if args.checkpoint is not None else default_checkpoint()
+    if args.checkpoint is None and not checkpoint.is_file():
+        raise UsageError(f"no bundled checkpoint at {checkpoint}; pass --checkpoint")
+    save_options = {"picture": options.picture, "mesh_format": args.format, "npy": args.npy}
 
-    if args.pairs is None:
-        result = matcher.match(pairs[0][0], pairs[0][1], options)
-        write_match_result(result, out, picture=options.picture)
-        print(_summary(out, result.report))
-        return 0
+    if args.pairs is not None:
+        jobs = plan_batch(out, read_pairs(args.pairs), options, checkpoint, overwrite=args.overwrite)
+        matcher = Matcher.from_checkpoint(checkpoint, device=device, progress=not args.quiet)
+        return run_batch(matcher, jobs, out, options, overwrite=args.overwrite, quiet=args.quiet,
+                         save_options=save_options)
 
-    out.mkdir(parents=True, exist_ok=True)
-    failed = []
-    for index, (source, target, line) in enumerate(pairs):
-        folder = out / f"{index:04d}"
-        try:
-            result = matcher.match(source, target, options)
-            write_match_result(result, folder, picture=options.picture)
-        except ValueError as err:
-            message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-            print(f"ud2e match: error: pair {index:04d} (line {line}): {message}", file=sys.stderr)
-            failed.append(f"{index:04d} (line {line})")
-            continue
-        print(_summary(folder, result.report))
-    if failed:
-        raise UsageError(f"{len(pairs) - len(failed)} of {len(pairs)} pairs matched; failed: {', '.join(failed)}")
-    print(f"{len(pairs)} of {len(pairs)} pairs matched into {out}")
+    check_output_folder(out, overwrite=args.overwrite, option="-o")  # before any work
+    for path in args.inputs:
+        if not Path(path).is_file():
+            raise UsageError(f"cannot read mesh {path}: {'it is a folder' if Path(path).is_dir() else 'no such file'}")
+    matcher = Matcher.from_checkpoint(checkpoint, device=device, progress=not args.quiet)
+    result = matcher.match(Path(args.inputs[0]), Path(args.inputs[1]), options)
+    print_warnings("match", result.report["warnings"], quiet=args.quiet)
+    result.save(out, overwrite=args.overwrite, **save_options)
+    print(_summary(out, result.report))
     return 0

@@ -11,8 +11,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p = sub.add_parser("synth", help="generate a synthetic-human training set (the SURREAL stand-in)")
     p.add_argument("--n", type=int, required=True, help="number of bodies")
     p.add_argument("--out", required=True, help="output directory (run the same command again to resume)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None, help="worker processes (default: cores)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bodies' shapes and poses")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU cores)")
     p.add_argument(
         "--resolution", choices=("full", "small"), default="full",
         help="full: the 13k-vertex body model, QEM-decimated per sample; small: the shipped 2757-vertex model",

@@ -10,9 +10,8 @@ is written back in the input units.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from ud2e.cli.latent_common import add_common_arguments, network_scale, open_model, read_mesh
+from ud2e.cli.latent_common import add_common_arguments, check_out, make_out, network_scale, open_model, read_mesh
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -27,8 +26,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from ud2e.apps import prepare_mesh, transfer_pose
     from ud2e.mesh.io import save_mesh
+    from ud2e.outputs import output_errors
     from ud2e.viz.render import Panel, position_colors, render_panels
 
+    out = check_out(args)
     meshes = [read_mesh(path) for path in (args.a0, args.a1, args.b0)]
     scale = network_scale(meshes[0][1].verts)  # one factor for all three: they share units
     model, config, _ = open_model(args)
@@ -37,15 +38,16 @@ def run(args: argparse.Namespace) -> int:
     )
     b1 = transfer_pose(model, a0, a1, b0) / scale
 
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    make_out(out)
     b0_mesh = meshes[2][0]
-    save_mesh(out / "B1.ply", b1, b0_mesh.faces)
+    with output_errors(out):
+        save_mesh(out / "B1.ply", b1, b0_mesh.faces)
     panels = [
         Panel(mesh.verts, mesh.faces, position_colors(mesh.verts), title)
         for (mesh, _), title in zip(meshes, ("A0", "A1", "B0"))
     ]
     panels.append(Panel(b1, b0_mesh.faces, position_colors(b0_mesh.verts), "B1 = h1 - h0 + h0'"))
-    render_panels(panels, out / "transfer.png", panel_size=2.5)
+    with output_errors(out):
+        render_panels(panels, out / "transfer.png", panel_size=2.5)
     print(f"wrote {out / 'B1.ply'} ({len(b1)} vertices) and {out / 'transfer.png'}")
     return 0

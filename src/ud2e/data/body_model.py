@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from jaxtyping import Float
 
+from ud2e.data.quiet_import import import_anny
+
 Resolution = Literal["full", "small"]
 TOPOLOGY = "anny-noeyes-notongue"
 FULL_NUM_VERTS = 13348
@@ -108,7 +110,7 @@ class BodyModel:
 
 
 def _anny_setup() -> None:
-    import anny  # noqa: F401  (imported for its side effect of configuring warp/torch before use)
+    import_anny()  # imported for its side effect of configuring warp/torch before use (quietly)
 
     torch.set_num_threads(1)
 
@@ -118,8 +120,7 @@ def _build_full() -> torch.nn.Module:
     import sys
     import time
 
-    import anny
-
+    anny = import_anny()
     cache = Path(os.environ.get("ANNY_CACHE_DIR", Path.home() / ".cache" / "anny"))
     first = not any(cache.rglob("build_compact_model_data_*.safetensors")) if cache.is_dir() else True
     if first:  # say why nothing seems to happen: the first build takes about a minute (measured 35-57 s)
@@ -132,7 +133,7 @@ def _build_full() -> torch.nn.Module:
 
 
 def _load_small() -> tuple[torch.nn.Module, dict[str, np.ndarray]]:
-    import anny
+    anny = import_anny()
     from anny.models.model_data import ModelData
 
     model_file, maps_file = asset_path(ASSET_MODEL), asset_path(ASSET_MAPS)

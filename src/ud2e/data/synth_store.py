@@ -49,7 +49,9 @@ PREVIEW_FILE = "preview.png"
 
 
 def _settings(n: int, seed: int, resolution: str, shard_size: int) -> dict[str, Any]:
-    import anny
+    from ud2e.data.quiet_import import import_anny
+
+    anny = import_anny()
 
     return {
         "n": n,

@@ -10,6 +10,12 @@ without ``maintain_order``, and drops unreferenced vertices with it.
 Polygons are fan-triangulated on load, the same way trimesh does for PLY and OFF: a k-gon
 ``(v0, ..., v{k-1})`` becomes the k-2 triangles ``(v0, vi, v{i+1})``.
 
+Formats without shared vertices are the one exception to "vertex order as in the file": an STL file stores
+each triangle's three corners on their own, so its coincident corners are merged on load
+(:mod:`ud2e.mesh.weld`: vertices in order of first appearance over the triangles, faces in file order), and
+so is a triangle soup in any other format trimesh reads. PLY, OBJ and OFF always keep their vertices exactly
+as stored, soup or not. STL is also written (binary, float32, no colours), one triangle per face in order.
+
 Shapes:
     verts (V, 3) float64, faces (F, 3) int64 ((0, 3) for a point cloud), vertex_colors (V, 3|4) uint8.
 """
@@ -21,15 +27,20 @@ import secrets
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, Literal, get_args
 
 import numpy as np
 import trimesh
 from jaxtyping import Float, Int
 
-__all__ = ["Mesh", "load_mesh", "save_mesh"]
+from ud2e.mesh.weld import is_triangle_soup, merge_duplicate_vertices
 
-_WRITERS_BY_SUFFIX = (".ply", ".obj", ".off")
+__all__ = ["MESH_SUFFIXES", "Mesh", "load_mesh", "load_mesh_with_notes", "save_mesh"]
+
+_WRITERS_BY_SUFFIX = (".ply", ".obj", ".off", ".stl")
+MESH_SUFFIXES = _WRITERS_BY_SUFFIX  # the formats save_mesh writes
+_INDEXED_SUFFIXES = (".ply", ".obj", ".off")  # vertex order is kept exactly, never merged
+MergeChoice = Literal["auto", "always", "never"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,22 +75,51 @@ class Mesh:
         return len(self.faces) == 0
 
 
-def load_mesh(path: str | os.PathLike[str]) -> Mesh:
-    """Load a mesh or point cloud (PLY, OBJ, OFF, or any format trimesh reads) without changing vertex order.
+def load_mesh(path: str | os.PathLike[str], *, merge: str = "auto") -> Mesh:
+    """Load a mesh or point cloud (PLY, OBJ, OFF, STL or any format trimesh reads), keeping vertex order.
 
     Args:
         path: file to read. The format is picked by suffix.
+        merge: "auto" merges coincident corners of STL files and of triangle soups in formats other than
+            PLY/OBJ/OFF (see the module docstring); "always" merges them for every format; "never" keeps
+            every file vertex.
 
     Returns:
-        The mesh, with polygons fan-triangulated and no vertex merged, dropped or moved. A file without faces
-        gives a point cloud (``faces`` of shape ``(0, 3)``). A multi-object file (a scene) gives the
-        concatenation of its objects, in world coordinates, in the order trimesh lists them.
+        The mesh, with polygons fan-triangulated and (unless merged, as above) no vertex merged, dropped or
+        moved. A file without faces gives a point cloud (``faces`` of shape ``(0, 3)``). A multi-object file
+        (a scene) gives the concatenation of its objects, in world coordinates, in the order trimesh lists them.
 
     Raises:
         ValueError: ``"cannot read mesh {path}: ..."`` when the file is missing, unreadable, garbled, holds no
             vertices, or trimesh changed its vertex count.
     """
-    path = Path(path)
+    return load_mesh_with_notes(path, merge=merge)[0]
+
+
+def load_mesh_with_notes(
+    path: str | os.PathLike[str], *, merge: str = "auto"
+) -> tuple[Mesh, tuple[str, ...]]:
+    """:func:`load_mesh`, and one line per change made on load (today: merged corners), naming the file."""
+    if merge not in get_args(MergeChoice):
+        raise ValueError(f"merge must be one of {get_args(MergeChoice)}, got {merge!r}")
+    mesh = _load_file(Path(path))
+    suffix = Path(path).suffix.lower()
+    soup = is_triangle_soup(mesh.faces, len(mesh.verts))
+    wanted = merge == "always" or (
+        merge == "auto" and (suffix == ".stl" or (soup and suffix not in _INDEXED_SUFFIXES))
+    )
+    if not wanted or mesh.is_point_cloud:
+        return mesh, ()
+    welded = merge_duplicate_vertices(mesh.verts, mesh.faces)
+    if len(welded.verts) == len(mesh.verts):
+        return mesh, ()
+    kind = "an STL file stores no shared vertices" if suffix == ".stl" else "a triangle soup"
+    note = (f"{Path(path).name}: {kind}; merged {len(mesh.verts)} corners at the same position into "
+            f"{len(welded.verts)} vertices (in order of first appearance over the triangles)")
+    return Mesh(welded.verts, welded.faces), (note,)
+
+
+def _load_file(path: Path) -> Mesh:
     if not path.is_file():
         reason = "it is a directory" if path.is_dir() else "no such file"
         raise ValueError(f"cannot read mesh {path}: {reason}")
@@ -112,8 +152,9 @@ def save_mesh(
     and OFF are text with enough digits to round-trip the stored precision.
 
     Args:
-        path: destination; the suffix (``.ply``, ``.obj`` or ``.off``) picks the format. Missing parent
-            folders are created.
+        path: destination; the suffix (``.ply``, ``.obj``, ``.off`` or ``.stl``) picks the format. Missing
+            parent folders are created. STL holds triangles only: no colours, no point clouds, no unused
+            vertices, and float32 coordinates.
         verts: ``(V, 3)`` vertex positions, all finite.
         faces: ``(F, 3)`` vertex indices in ``[0, V)``; ``(0, 3)`` writes a point cloud.
         vertex_colors: optional ``(V, 3)`` RGB or ``(V, 4)`` RGBA, uint8 in 0-255 or floats in [0, 1].
@@ -129,7 +170,9 @@ def save_mesh(
     colors = None if vertex_colors is None else _colors_to_uint8(vertex_colors, len(verts))
     verts = np.ascontiguousarray(verts, dtype=np.float32 if verts.dtype == np.float32 else np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
-    writer = {".ply": _write_ply, ".obj": _write_obj, ".off": _write_off}[suffix]
+    if suffix == ".stl" and len(faces) == 0:
+        raise ValueError(f"cannot write mesh {path}: STL stores triangles, and this is a point cloud")
+    writer = {".ply": _write_ply, ".obj": _write_obj, ".off": _write_off, ".stl": _write_stl}[suffix]
     path.parent.mkdir(parents=True, exist_ok=True)
     _write_atomically(path, lambda handle: writer(handle, verts, faces, colors))
 
@@ -306,3 +349,16 @@ def _write_off(handle: BinaryIO, verts: np.ndarray, faces: np.ndarray, colors: n
         np.savetxt(handle, rows, fmt=" ".join(coords + ["%d"] * 4))
     if len(faces):
         np.savetxt(handle, faces, fmt="3 %d %d %d")
+
+
+def _write_stl(handle: BinaryIO, verts: np.ndarray, faces: np.ndarray, colors: np.ndarray | None) -> None:
+    del colors  # STL has no vertex colours
+    triangles = verts[faces]  # (F, 3, 3)
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    rows = np.zeros(len(faces), dtype=[("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+    rows["normal"] = normals
+    rows["corners"] = triangles
+    handle.write(b"binary STL written by ud2e".ljust(80, b" "))
+    handle.write(np.array([len(faces)], dtype="<u4").tobytes())
+    handle.write(rows.tobytes())

@@ -1,11 +1,18 @@
-"""The picture of a match: source, target coloured through the correspondence, and the deformed source.
+"""The picture of a match: source, target coloured through the saved map, the deformed source, and errors.
 
-The source is painted with a smooth colour map of its own positions (`position_colors`); every target vertex
-takes the colour of the source vertex whose deformed position is nearest to it, so matching body parts show the
-same colours. Meshes above `max_faces` are drawn from a decimated copy (vertex colours and positions averaged
-over the vertices each decimated vertex stands for); point clouds above `max_points` from a subsample.
+The source is painted with a smooth colour map of its own positions (`position_colors`). The target is
+coloured through the correspondence itself (what correspondence.txt holds), never through a nearest-point
+search of its own: a target vertex that source vertices map to takes their mean colour, and a target vertex
+no source vertex maps to takes the colour of the nearest target vertex that one does. So a map that sends
+everything to a few vertices shows a target in a few flat colours, and the panel title says which share of
+the target the map reaches. With a ground truth, a fourth panel shows each source vertex's error.
 
-Shapes: source (V, 3), target (W, 3), deformed (V, 3).
+Every shape is drawn in the network's frame (Y up, facing +Z), rotated by its up axis, from the front
+(top row) and from its left side (bottom row). Meshes above `max_faces` are drawn from a decimated copy
+(vertex colours and positions averaged over the vertices each decimated vertex stands for); point clouds
+above `max_points` from a subsample.
+
+Shapes: source (V, 3), target (W, 3), deformed (V, 3), correspondence (V,), errors (V,).
 """
 
 from __future__ import annotations
@@ -13,34 +20,60 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from jaxtyping import Float
+from jaxtyping import Float, Int
 from scipy.spatial import cKDTree
 
 from ud2e.mesh.decimate import decimate_mesh
+from ud2e.mesh.frame import up_axis_rotation
 from ud2e.mesh.io import Mesh
 from ud2e.viz.render import Panel, position_colors, render_panels
 
-__all__ = ["match_colors", "render_match_picture"]
+__all__ = ["error_colors", "match_colors", "render_match_picture"]
+
+VIEWS = (0.0, 90.0)  # front, left side
 
 
 def match_colors(
-    source_verts: Float[np.ndarray, "V 3"], deformed: Float[np.ndarray, "V 3"], target_verts: Float[np.ndarray, "W 3"]
-) -> tuple[np.ndarray, np.ndarray]:
-    """Colours of the source (its position map) and of the target (of the nearest deformed source vertex).
+    source_verts: Float[np.ndarray, "V 3"], correspondence: Int[np.ndarray, " V"], target_verts: Float[np.ndarray, "W 3"]
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Colours of the source (its position map) and of the target (through the correspondence).
 
     Args:
         source_verts: (V, 3) source at rest.
-        deformed: (V, 3) the source deformed onto the target.
+        correspondence: (V,) target vertex of every source vertex.
         target_verts: (W, 3) target.
 
     Returns:
-        (V, 3) source colours and (W, 3) target colours, in [0, 1].
+        (V, 3) source colours, (W, 3) target colours in [0, 1], and the share of target vertices the map hits.
     """
-    if deformed.shape != source_verts.shape:
-        raise ValueError(f"deformed must be {source_verts.shape} like the source, got {deformed.shape}")
+    if correspondence.shape != (len(source_verts),):
+        raise ValueError(f"correspondence must be ({len(source_verts)},), got {correspondence.shape}")
+    if len(correspondence) and (correspondence.min() < 0 or correspondence.max() >= len(target_verts)):
+        raise ValueError(f"correspondence must index the {len(target_verts)} target vertices")
     colors = position_colors(source_verts)
-    nearest = cKDTree(deformed).query(target_verts)[1]
-    return colors, colors[nearest]
+    count = np.bincount(correspondence, minlength=len(target_verts))
+    sums = np.stack([np.bincount(correspondence, weights=colors[:, c], minlength=len(target_verts))
+                     for c in range(3)], axis=1)
+    hit = count > 0
+    target_colors = np.empty((len(target_verts), 3))
+    target_colors[hit] = sums[hit] / count[hit, None]
+    if not hit.all():
+        nearest = cKDTree(target_verts[hit]).query(target_verts[~hit])[1]
+        target_colors[~hit] = target_colors[np.flatnonzero(hit)[nearest]]
+    return colors, target_colors, float(hit.mean())
+
+
+def error_colors(errors: Float[np.ndarray, " V"], top: float | None = None) -> tuple[np.ndarray, float]:
+    """(V, 3) colours of per-vertex errors (viridis, 0 to `top`, default their 95th percentile) and `top`."""
+    from matplotlib import colormaps
+
+    errors = np.asarray(errors, dtype=np.float64)
+    finite = np.isfinite(errors)
+    if top is None:
+        top = float(np.percentile(errors[finite], 95)) if finite.any() else 1.0
+    top = top if top > 0 else 1.0
+    scaled = np.clip(np.where(finite, errors, top) / top, 0.0, 1.0)
+    return colormaps["viridis"](scaled)[:, :3], top
 
 
 def _for_drawing(
@@ -74,33 +107,54 @@ def render_match_picture(
     source: Mesh,
     target: Mesh,
     deformed: Float[np.ndarray, "V 3"],
+    correspondence: Int[np.ndarray, " V"],
     *,
     title: str = "",
+    frame: dict | None = None,
+    errors: np.ndarray | None = None,
+    error_unit: str = "",
     max_faces: int = 30000,
     max_points: int = 30000,
 ) -> Path:
-    """Render source | target (coloured through the match) | deformed source into one PNG (atomically).
+    """Render source | target (through the map) | deformed source [| errors], front and side, into one PNG.
 
     Args:
-        path: the PNG to write.
+        path: the PNG to write (atomically).
         source: the source mesh at rest.
         target: the target mesh or point cloud.
         deformed: (V, 3) the source deformed onto the target (in the target's frame).
+        correspondence: (V,) the saved map, source vertex -> target vertex.
         title: a line above the panels.
+        frame: the report's "frame" ({"source_up_axis", "target_up_axis"}); None: both Y up.
+        errors: (V,) error of every source vertex's match against a ground truth, or None.
+        error_unit: the unit of `errors` for the panel title.
         max_faces: meshes with more faces are drawn decimated.
         max_points: point clouds with more points are drawn subsampled.
 
     Returns:
         `path`.
     """
+    frame = frame or {}
+    src_rot = up_axis_rotation(frame.get("source_up_axis", "y"))
+    tgt_rot = up_axis_rotation(frame.get("target_up_axis", "y"))
     deformed = np.asarray(deformed, dtype=np.float64)
-    src_colors, tgt_colors = match_colors(source.verts, deformed, target.verts)
-    s_verts, s_faces, s_colors, reduction = _for_drawing(source.verts, source.faces, src_colors, max_faces, max_points)
-    d_verts, d_faces, d_colors, _ = _for_drawing(deformed, source.faces, src_colors, max_faces, max_points, reduction)
-    t_verts, t_faces, t_colors, _ = _for_drawing(target.verts, target.faces, tgt_colors, max_faces, max_points)
+    if deformed.shape != source.verts.shape:
+        raise ValueError(f"deformed must be {source.verts.shape} like the source, got {deformed.shape}")
+    correspondence = np.asarray(correspondence, dtype=np.int64)
+    src_colors, tgt_colors, reached = match_colors(source.verts, correspondence, target.verts)
+    src_verts, tgt_verts, def_verts = source.verts @ src_rot.T, target.verts @ tgt_rot.T, deformed @ tgt_rot.T
+    s_verts, s_faces, s_colors, reduction = _for_drawing(src_verts, source.faces, src_colors, max_faces, max_points)
+    d_verts, d_faces, d_colors, _ = _for_drawing(def_verts, source.faces, src_colors, max_faces, max_points, reduction)
+    t_verts, t_faces, t_colors, _ = _for_drawing(tgt_verts, target.faces, tgt_colors, max_faces, max_points)
     panels = [
         Panel(s_verts, s_faces, s_colors, "source"),
-        Panel(t_verts, t_faces, t_colors, "target (colours through the match)"),
+        Panel(t_verts, t_faces, t_colors, f"target through correspondence.txt\n({100 * reached:.0f}% of it reached)"),
         Panel(d_verts, d_faces, d_colors, "source deformed onto the target"),
     ]
-    return render_panels(panels, path, title=title)
+    if errors is not None:
+        colors, top = error_colors(np.asarray(errors, dtype=np.float64).reshape(-1))
+        e_verts, e_faces, e_colors, _ = _for_drawing(src_verts, source.faces, colors, max_faces, max_points, reduction)
+        unit = f" {error_unit}" if error_unit else ""
+        panels.append(Panel(e_verts, e_faces, e_colors, f"error of the map on the source\n(yellow >= {top:.3g}{unit})"))
+    heading = f"{title}\nfront (top) and left side (bottom)" if title else "front (top) and left side (bottom)"
+    return render_panels(panels, path, title=heading, views=VIEWS)

@@ -1,7 +1,8 @@
 """Software rendering of meshes to PNG with matplotlib (no display, no OpenGL).
 
-Orthographic view along -Z (Y up), painter's algorithm, Lambert shading times per-vertex colours. Good enough
-to see at a glance what matched what, on any machine.
+Orthographic views along -Z (Y up) after a turn of `yaw` degrees about Y (0: the front of a body facing +Z,
+90: its left side), painter's algorithm, Lambert shading times per-vertex colours. Good enough to see at a
+glance what matched what, on any machine. Several views give several rows of the same panels.
 
 Shapes: verts (V, 3), faces (F, 3), colors (V, 3) in [0, 1].
 """
@@ -72,9 +73,19 @@ def _draw(ax, panel: Panel, yaw: float) -> None:
 
 
 def render_panels(
-    panels: list[Panel], path: str | Path, *, title: str = "", yaw: float = 0.0, panel_size: float = 3.0
+    panels: list[Panel], path: str | Path, *, title: str = "", yaw: float = 0.0, panel_size: float = 3.0,
+    views: tuple[float, ...] | None = None,
 ) -> Path:
-    """Render panels side by side into one PNG, written atomically."""
+    """Render panels side by side into one PNG, written atomically.
+
+    Args:
+        panels: the pictures of one row, left to right.
+        path: the PNG.
+        title: a line above everything.
+        yaw: the view of a single row (degrees about Y).
+        panel_size: inches per panel.
+        views: one row per yaw (e.g. (0, 90): front and side); overrides `yaw`.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -82,9 +93,12 @@ def render_panels(
 
     if not panels:
         raise ValueError("render_panels needs at least one panel")
-    fig, axes = plt.subplots(1, len(panels), figsize=(panel_size * len(panels), panel_size * 1.5), squeeze=False)
-    for ax, panel in zip(axes[0], panels):
-        _draw(ax, panel, yaw)
+    yaws = (yaw,) if views is None else tuple(views)
+    fig, axes = plt.subplots(len(yaws), len(panels), figsize=(panel_size * len(panels), panel_size * 1.5 * len(yaws)),
+                             squeeze=False)
+    for row, view in enumerate(yaws):
+        for ax, panel in zip(axes[row], panels):
+            _draw(ax, panel if row == 0 else Panel(panel.verts, panel.faces, panel.colors, ""), view)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

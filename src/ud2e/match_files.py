@@ -1,0 +1,129 @@
+"""The result folder of one match, written safely (`ud2e.outputs`): nothing of the user's is ever lost.
+
+A result folder holds:
+
+- `deformed.<ext>`: the source (its own vertex order and faces) deformed onto the target, in the target's
+  frame and units; `<ext>` is the source file's format when it is one of PLY, OBJ, OFF, STL, else PLY, or
+  the `mesh_format` asked for;
+- `correspondence.txt` (and `correspondence.npy` with `npy=True`): per source vertex, the 0-based index of
+  its target vertex;
+- `report.json`: everything `Matcher.match` reports, plus "files" (what this folder's result wrote);
+- `match.png` (unless `picture=False`): see `ud2e.viz.match_picture`.
+
+An existing folder is refused unless `overwrite=True`; then only these files are replaced, the earlier
+result's own files that are not written again are removed (those its report.json lists, or the fixed
+names of the first report format), and anything else in the folder stays.
+
+Shapes: none.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ud2e.mesh.io import MESH_SUFFIXES, save_mesh
+from ud2e.outputs import check_output_folder, write_folder
+
+__all__ = ["RESULT_NAMES", "deformed_suffix", "earlier_report", "write_match_result"]
+
+RESULT_NAMES = (
+    *(f"deformed{s}" for s in MESH_SUFFIXES), "correspondence.txt", "correspondence.npy", "report.json", "match.png",
+)
+_FIRST_FORMAT_FILES = ("deformed.ply", "correspondence.txt", "report.json", "match.png")
+
+
+def deformed_suffix(source_format: str | None, mesh_format: str | None) -> str:
+    """The deformed mesh's suffix: `mesh_format` ("ply", ".obj", ...), else the source's when writable, else .ply."""
+    if mesh_format is not None:
+        suffix = "." + mesh_format.lower().lstrip(".")
+        if suffix not in MESH_SUFFIXES:
+            raise ValueError(f"format must be one of {', '.join(s[1:] for s in MESH_SUFFIXES)}; got {mesh_format!r}")
+        return suffix
+    return source_format if source_format in MESH_SUFFIXES else ".ply"
+
+
+def earlier_report(folder: str | os.PathLike[str]) -> dict | None:
+    """The report.json of an earlier match result in `folder`, or None (no folder, no report, unreadable)."""
+    path = Path(folder) / "report.json"
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    is_match = isinstance(report, dict) and str(report.get("format", "")).startswith("ud2e-match-")
+    return report if is_match else None
+
+
+def _owned_files(folder: Path) -> tuple[str, ...]:
+    """The files an earlier result in `folder` wrote (only ever names of RESULT_NAMES)."""
+    report = earlier_report(folder)
+    if report is None:
+        return ()
+    listed = report.get("files", _FIRST_FORMAT_FILES)
+    return tuple(name for name in listed if name in RESULT_NAMES)
+
+
+def write_match_result(
+    result, out_dir: str | os.PathLike[str], *, overwrite: bool = False, picture: bool = True,
+    mesh_format: str | None = None, npy: bool = False, errors: np.ndarray | None = None, error_unit: str = "",
+) -> Path:
+    """Write a `MatchResult` as a result folder (see the module docstring).
+
+    Args:
+        result: the `MatchResult`.
+        out_dir: the folder.
+        overwrite: replace an earlier result's files in an existing folder (other files are kept).
+        picture: render match.png.
+        mesh_format: "ply", "obj", "off" or "stl" for the deformed mesh (default: the source's format).
+        npy: also write correspondence.npy (int64).
+        errors: (V,) per source vertex, the error of its match against a ground truth, drawn in match.png.
+        error_unit: the unit of `errors` for the picture ("cm", say).
+
+    Returns:
+        `out_dir`.
+
+    Raises:
+        OutputError: the folder cannot be written, or holds files and `overwrite` is False.
+        ValueError: an unknown `mesh_format`.
+    """
+    from ud2e.viz.match_picture import render_match_picture
+    from ud2e.viz.render import position_colors
+
+    out_dir = Path(out_dir)
+    suffix = deformed_suffix(result.report.get("source_format"), mesh_format)
+    check_output_folder(out_dir, overwrite=overwrite)
+    owned = _owned_files(out_dir) if out_dir.is_dir() else ()
+    timings = {"write": 0.0, "picture": 0.0}
+
+    def timed(key, write):
+        def run(path: Path) -> None:
+            clock = time.perf_counter()
+            write(path)
+            timings[key] += time.perf_counter() - clock
+        return run
+
+    colors = position_colors(result.source.verts)
+    files = {
+        f"deformed{suffix}": timed("write", lambda p: save_mesh(p, result.deformed, result.source.faces, colors)),
+        "correspondence.txt": timed("write", lambda p: np.savetxt(p, result.correspondence, fmt="%d")),
+    }
+    if npy:
+        files["correspondence.npy"] = timed("write", lambda p: np.save(p, result.correspondence.astype(np.int64)))
+    if picture:
+        title = f"{Path(result.report['source']).name} -> {Path(result.report['target']).name}"
+        files["match.png"] = timed("picture", lambda p: render_match_picture(
+            p, result.source, result.target, result.deformed, result.correspondence, title=title,
+            frame=result.report.get("frame"), errors=errors, error_unit=error_unit,
+        ))
+
+    def write_report(path: Path) -> None:
+        report = dict(result.report, timings_s={**result.report["timings_s"], **timings},
+                      files=list(dict.fromkeys([*files, "report.json"])))
+        path.write_text(json.dumps(report, indent=2) + "\n")
+
+    files["report.json"] = write_report
+    return write_folder(out_dir, files, overwrite=overwrite, owned=owned, last="report.json")

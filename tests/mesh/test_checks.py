@@ -1,0 +1,52 @@
+"""Tests for ud2e.mesh.checks: loose pieces, stray objects, lying and turned bodies are named; a body passes."""
+
+import numpy as np
+import trimesh
+
+from ud2e.mesh.checks import MANY_COMPONENTS, component_warnings, orientation_warnings
+
+
+def _body():
+    capsule = trimesh.creation.capsule(height=1.3, radius=0.2, count=[32, 32])
+    verts = np.asarray(capsule.vertices)[:, [0, 2, 1]] * [1.2, 1.0, 0.8]  # standing along Y, wider than deep
+    return verts, np.asarray(capsule.faces)
+
+
+def test_an_upright_body_facing_z_passes_every_check():
+    verts, faces = _body()
+    assert component_warnings(verts, faces, "body") == [] and orientation_warnings(verts, "body") == []
+
+
+def test_a_t_pose_as_wide_as_it_is_tall_is_still_upright():
+    verts = np.array([[-0.9, 0.0, -0.1], [0.9, 1.7, 0.1]])
+    assert orientation_warnings(verts, "t-pose") == []
+
+
+def test_a_lying_body_and_a_turned_body_are_named():
+    verts, _ = _body()
+    lying = orientation_warnings(verts[:, [0, 2, 1]], "lying", option="--target-up-axis")
+    assert len(lying) == 1 and lying[0].startswith("lying: not upright") and "--target-up-axis z" in lying[0]
+    turned = orientation_warnings(verts[:, [2, 1, 0]] * [1, 1, 1.5], "turned")
+    assert len(turned) == 1 and "deeper along Z" in turned[0]
+
+
+def test_a_stray_object_apart_from_the_body_is_named_and_a_touching_part_is_not():
+    verts, faces = _body()
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=0.1)
+    for offset, expected in (([1.0, 0.0, 0.0], 1), ([0.0, 0.0, 0.0], 0)):  # beside the body, inside it
+        v = np.concatenate([verts, np.asarray(ball.vertices) + offset])
+        f = np.concatenate([faces, np.asarray(ball.faces) + len(verts)])
+        found = component_warnings(v, f, "scene")
+        assert len(found) == expected
+    assert "separate part of 42 vertices" in component_warnings(
+        np.concatenate([verts, np.asarray(ball.vertices) + [1.0, 0, 0]]),
+        np.concatenate([faces, np.asarray(ball.faces) + len(verts)]), "scene")[0]
+
+
+def test_tiny_debris_is_ignored_and_a_soup_is_named():
+    verts, faces = _body()
+    speck = np.array([[2.0, 0, 0], [2.001, 0, 0], [2.0, 0.001, 0]])  # 3 vertices: below STRAY_SHARE
+    assert component_warnings(np.concatenate([verts, speck]), np.concatenate([faces, [[len(verts), len(verts) + 1,
+                                                                                       len(verts) + 2]]]), "s") == []
+    soup = component_warnings(verts[faces].reshape(-1, 3), np.arange(faces.size).reshape(-1, 3), "soup")
+    assert len(faces) > MANY_COMPONENTS and len(soup) == 1 and "triangle soup" in soup[0]
