@@ -1,21 +1,34 @@
-"""Correspondence quality and time on FAUST registration pairs: ud2e against two peers, printed as a table.
+"""Correspondence quality and time on FAUST registration pairs: ud2e against trimesh's registrations, as a table.
 
-Methods (each gives, per source vertex, a target vertex):
+Methods (each gives, per source vertex, a target vertex), all run and timed in the same process, one pair
+after another:
 - identity: the source centred on the target, nearest target vertex;
-- rigid ICP: trimesh.registration.icp (from the centred source), nearest target vertex;
-- nricp_sumner: trimesh.registration.nricp_sumner (non-rigid ICP, default steps) from the centred source;
+- rigid ICP: `trimesh.registration.icp` from the centred source with `reflection=False, scale=False` (a
+  rotation and a translation; trimesh's defaults, `reflection=True, scale=True`, let the transform shrink
+  the source), 50 iterations at most, nearest target vertex. The benchmark checks that the transform found
+  is a rotation (orthonormal, determinant +1) before using it;
+- nricp_sumner: `trimesh.registration.nricp_sumner` with its documented settings (`steps=None`, trimesh's
+  default schedule of four steps wc = 1, 1, 10, 100 with the recommended identity weight wi = 0.001, ws = 1,
+  wl = 1000, wn = 0; `distance_threshold=0.1` of the source's bounding-box diagonal; matches on the target's
+  faces), no landmarks, from the centred source; nearest target vertex of the result;
+- rigid ICP + nricp_sumner: the same non-rigid ICP started from the rigid ICP alignment (its seconds include
+  the ICP's), as a registration pipeline would run them;
 - ud2e: `ud2e match` with the given checkpoint (the bundled one by default): the network alone, then with
   `--refine N` (node transforms optimized) and with `--adapt N` (a copy of the network fine-tuned on the pair).
+  Its seconds are the whole `Matcher.match` call from the two files: loading, decimation, network, outputs.
 Errors against the ground truth (FAUST registrations share one topology: vertex i <-> vertex i): mean
 Euclidean distance between predicted and true target vertex over all vertices (cm), and mean geodesic error /
 sqrt(area) x100 over a seeded sample of `--geodesic-rows` vertices per pair.
 
     python benchmarks/faust_matching.py [--pairs 10] [--seed 0] [--checkpoint CKPT] [--threads 2] [--refine 100]
-        [--adapt 300] [--json PER_PAIR.json]
+        [--adapt 300] [--baselines-only] [--skip-nricp] [--json PER_PAIR.json]
 
+`--baselines-only` leaves out the ud2e rows (the `--adapt` row takes about a minute per pair on a CPU).
+`--threads` sets torch's threads; run under `OMP_NUM_THREADS=N` to give numpy and scipy the same number.
 `--json` also writes every pair's numbers (so that draws with different seeds can be pooled).
 
-Needs ../shared/data/faust (research use only; read in place). Pairs: seeded inter-subject pairs.
+Needs ../shared/data/faust (research use only; read in place), and rtree for trimesh's ICP on a mesh
+(`pip install -e '.[bench]'`). Pairs: seeded inter-subject pairs.
 """
 
 from __future__ import annotations
@@ -34,30 +47,64 @@ from scipy.spatial import cKDTree
 from ud2e.data.datasets import FaustRegistrations
 from ud2e.data.pairs import sample_pairs
 from ud2e.geodesic import normalized_pair_distances
-from ud2e.match import Matcher, MatchOptions, default_checkpoint
 
 FAUST = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust"
+ICP_ITERATIONS = 50
 
 
 def _nearest(points: np.ndarray, target: np.ndarray) -> np.ndarray:
     return cKDTree(target).query(points)[1]
 
 
-def identity(src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.ndarray:
-    moved = src.vertices - src.vertices.mean(0) + tgt.vertices.mean(0)
-    return _nearest(moved, tgt.vertices)
+def centred(src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.ndarray:
+    """The source's vertices moved so that their centroid is the target's."""
+    return src.vertices - src.vertices.mean(0) + tgt.vertices.mean(0)
 
 
-def rigid_icp(src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.ndarray:
-    moved = src.vertices - src.vertices.mean(0) + tgt.vertices.mean(0)
-    _, aligned, _ = trimesh.registration.icp(moved, tgt, max_iterations=50)
-    return _nearest(aligned, tgt.vertices)
+def check_rigid(matrix: np.ndarray, tol: float = 1e-6) -> None:
+    """Raise ValueError unless the (4, 4) homogeneous transform is a rotation plus a translation."""
+    rot = matrix[:3, :3]
+    if not (np.allclose(rot @ rot.T, np.eye(3), atol=tol) and abs(np.linalg.det(rot) - 1.0) < tol):
+        raise ValueError(f"ICP returned a non-rigid transform (determinant {np.linalg.det(rot):.4f})")
 
 
-def nricp(src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.ndarray:
-    moved = trimesh.Trimesh(src.vertices - src.vertices.mean(0) + tgt.vertices.mean(0), src.faces, process=False)
-    deformed = trimesh.registration.nricp_sumner(moved, tgt)
-    return _nearest(np.asarray(deformed), tgt.vertices)
+def rigid_icp(points: np.ndarray, tgt: trimesh.Trimesh) -> np.ndarray:
+    """`points` aligned onto the target's surface by a rigid ICP (no reflection, no scaling)."""
+    matrix, aligned, _ = trimesh.registration.icp(points, tgt, max_iterations=ICP_ITERATIONS,
+                                                  reflection=False, scale=False)
+    check_rigid(matrix)
+    return np.asarray(aligned)
+
+
+def nricp(points: np.ndarray, src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.ndarray:
+    """The source mesh with vertices `points`, registered non-rigidly onto the target (documented settings).
+
+    nricp_sumner rescales its two inputs in place while it runs, so it gets copies.
+    """
+    moved = trimesh.Trimesh(points, src.faces, process=False)
+    deformed = trimesh.registration.nricp_sumner(moved, tgt.copy(), steps=None, distance_threshold=0.1,
+                                                 use_faces=True, use_vertex_normals=True)
+    return np.asarray(deformed)
+
+
+def baselines(
+    src: trimesh.Trimesh, tgt: trimesh.Trimesh, *, with_nricp: bool = True
+) -> dict[str, tuple[np.ndarray, float]]:
+    """Every baseline's map (source vertex -> target vertex) and its seconds on one pair, nearest search included."""
+    clock = time.perf_counter()
+    start = centred(src, tgt)
+    out = {"identity + nearest": (_nearest(start, tgt.vertices), time.perf_counter() - clock)}
+    clock = time.perf_counter()
+    aligned = rigid_icp(start, tgt)
+    icp_s = time.perf_counter() - clock
+    out["rigid ICP + nearest"] = (_nearest(aligned, tgt.vertices), time.perf_counter() - clock)
+    if with_nricp:
+        for name, points, before in (("trimesh nricp_sumner + nearest", start, 0.0),
+                                     ("rigid ICP + nricp_sumner + nearest", aligned, icp_s)):
+            clock = time.perf_counter()
+            match = _nearest(nricp(points, src, tgt), tgt.vertices)
+            out[name] = (match, before + time.perf_counter() - clock)
+    return out
 
 
 def _write_json(path: str, pairs: list, results: dict, args: argparse.Namespace) -> None:
@@ -80,6 +127,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--refine", type=int, default=100)
     parser.add_argument("--adapt", type=int, default=300, help="steps of the --adapt row (0: leave it out)")
+    parser.add_argument("--baselines-only", action="store_true", help="leave out every ud2e row")
     parser.add_argument("--skip-nricp", action="store_true")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
@@ -90,10 +138,15 @@ def main() -> None:
     data = FaustRegistrations(FAUST)
     subjects = [data.subject(i) for i in range(len(data))]
     pairs = sample_pairs(len(data), args.pairs, args.seed, subjects=subjects, kind="inter")
-    matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
-    methods = {"identity + nearest": identity, "rigid ICP + nearest": rigid_icp}
-    if not args.skip_nricp:
-        methods["trimesh nricp_sumner + nearest"] = nricp
+    matcher = variants = None
+    if not args.baselines_only:
+        from ud2e.match import Matcher, MatchOptions, default_checkpoint
+
+        matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
+        variants = {"ud2e": MatchOptions(picture=False),
+                    f"ud2e --refine {args.refine}": MatchOptions(picture=False, refine_steps=args.refine)}
+        if args.adapt > 0:
+            variants[f"ud2e --adapt {args.adapt}"] = MatchOptions(picture=False, adapt_steps=args.adapt)
     results: dict[str, list[tuple[float, float, float]]] = {}
     for i, j in pairs:
         a, b = data[i], data[j]
@@ -101,15 +154,8 @@ def main() -> None:
         tgt = trimesh.Trimesh(b.verts.astype(np.float64), b.faces, process=False)
         truth = np.arange(len(a.verts))
         rows = np.random.default_rng([args.seed, i, j]).choice(len(truth), size=args.geodesic_rows, replace=False)
-        predictions = {}
-        for name, fn in methods.items():
-            t0 = time.perf_counter()
-            predictions[name] = (fn(src, tgt), time.perf_counter() - t0)
-        variants = {"ud2e": MatchOptions(picture=False),
-                    f"ud2e --refine {args.refine}": MatchOptions(picture=False, refine_steps=args.refine)}
-        if args.adapt > 0:
-            variants[f"ud2e --adapt {args.adapt}"] = MatchOptions(picture=False, adapt_steps=args.adapt)
-        for name, options in variants.items():
+        predictions = baselines(src, tgt, with_nricp=not args.skip_nricp)
+        for name, options in (variants or {}).items():
             t0 = time.perf_counter()
             result = matcher.match(data.path(i), data.path(j), options)
             predictions[name] = (result.correspondence, time.perf_counter() - t0)
@@ -121,7 +167,9 @@ def main() -> None:
             _write_json(args.json, pairs, results, args)
         print(f"pair {i:03d} -> {j:03d}: " + ", ".join(f"{k} {v[-1][0]:.1f} cm" for k, v in results.items()), flush=True)
     print(f"\nFAUST registrations, {len(pairs)} inter-subject pairs (seed {args.seed}), 6890 vertices each, "
-          f"torch threads {args.threads}\n")
+          f"torch threads {args.threads}, OMP_NUM_THREADS {os.environ.get('OMP_NUM_THREADS', 'unset')}, "
+          f"trimesh {trimesh.__version__}; every row timed in this run, load average {os.getloadavg()[0]:.2f} "
+          "at its end\n")
     print("| method | mean error (cm) | geodesic error / sqrt(area) x100 | seconds per pair |")
     print("|---|---|---|---|")
     for name, rows in results.items():

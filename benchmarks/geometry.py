@@ -100,6 +100,25 @@ def blend_gather(affine: torch.Tensor, anchors: Anchors) -> torch.Tensor:
     return (affine[anchors.index] * anchors.weight[..., None]).sum(dim=1)
 
 
+def scaling_note(small_ms: float, large_ms: float, factor: float, *, tolerance: float = 0.2) -> str:
+    """What two timings say about scaling, and nothing more: the measured ratio against linear.
+
+    Args:
+        small_ms, large_ms: the times at a size and at `factor` times that size.
+        factor: the ratio of the two sizes (linear scaling takes `factor` times longer).
+        tolerance: ratios within this fraction of linear read as linear.
+    """
+    ratio = large_ms / small_ms
+    per_vertex = ratio / factor
+    if abs(per_vertex - 1.0) <= tolerance:
+        verdict = "about linear"
+    elif per_vertex > 1.0:
+        verdict = f"super-linear: {per_vertex:.1f} times the time per vertex at the larger size"
+    else:
+        verdict = f"sub-linear: {per_vertex:.2f} times the time per vertex at the larger size"
+    return f"x{factor:g} the vertices took x{ratio:.1f} the time ({verdict})"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2)")
@@ -185,9 +204,8 @@ def main() -> None:
         met_text = "" if met is None else ("yes" if met else "no")
         print(f"| {name} | {size} | {ms_text} | {goal} | {met_text} |")
     per_vertex = ", ".join(f"{size:,}: {1e6 * ms / size:.0f}" for size, ms in deform_ms.items())
-    ratio = deform_ms[1_000_000] / deform_ms[100_000]
-    print(f"\nEmbedded deformation forward, ns per vertex: {per_vertex}; 100k -> 1M: x{ratio:.1f} (linear is x10; "
-          "a step between 100k and 1M comes from the (V, 12) blend leaving the caches).")
+    print(f"\nEmbedded deformation forward, ns per vertex: {per_vertex}; from 100,000 to 1,000,000 vertices "
+          f"{scaling_note(deform_ms[100_000], deform_ms[1_000_000], 10)}.")
 
 
 if __name__ == "__main__":

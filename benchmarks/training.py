@@ -3,9 +3,12 @@
 Rows, for each preset (paper, cpu):
 - train step: one pair (both directions, all loss terms), forward + backward + Adam, data already prepared;
 - pairs per hour of that step alone;
-- inference of one pair (2757 vertices each) from decimated meshes: hierarchy, anchors and network tables for
-  both meshes, the network (one direction), and the full-resolution embedded deformation of the source.
-Goal (issue 4): inference <= 68 ms on 2 CPU threads (the paper: 68.32 ms on a TITAN Xp GPU).
+- inference of one pair as a user runs it, from the two full-resolution meshes in memory: QEM decimation of
+  both to 2757 vertices, hierarchy, anchors and network tables for both, the network (one direction), and
+  the full-resolution embedded deformation of the source (file reading and writing left out);
+- of which decimation: the two `decimate_mesh` calls alone.
+Goal (issue 4): inference <= 68 ms on 2 CPU threads (the paper: 68.32 ms on a TITAN Xp GPU); it is checked
+against the whole figure, decimation included.
 
     python benchmarks/training.py [--threads 2] [--repeats 10] [--device cpu|cuda]
 
@@ -73,8 +76,9 @@ def main() -> None:
     tgt_dec = decimate_mesh(tv, tf, 2757)
 
     print(f"{label}; torch {torch.__version__}; device {device}; threads {args.threads}; median of {args.repeats}\n")
-    print("| preset | parameters | train step, 1 pair (ms) | pairs / hour | inference, 1 pair (ms) | goal | met? |")
-    print("|---|---|---|---|---|---|---|")
+    print("| preset | parameters | train step, 1 pair (ms) | pairs / hour "
+          "| inference, 1 pair, decimation included (ms) | of which decimation (ms) | goal | met? |")
+    print("|---|---|---|---|---|---|---|---|")
     for name in ("paper", "cpu"):
         config = load_config(name)
         torch.manual_seed(0)
@@ -93,11 +97,15 @@ def main() -> None:
             terms["total"].backward()
             optimizer.step()
 
+        def decimation() -> None:
+            decimate_mesh(sv, sf, config.geometry.decimate_to)
+            decimate_mesh(tv, tf, config.geometry.decimate_to)
+
         def inference() -> None:
             with torch.no_grad():
                 model.eval()
-                a = prepare_shape(sv, sf, config.geometry, network_prepare=UD2ENet.prepare, decimation=src_dec)
-                b = prepare_shape(tv, tf, config.geometry, network_prepare=UD2ENet.prepare, decimation=tgt_dec)
+                a = prepare_shape(sv, sf, config.geometry, network_prepare=UD2ENet.prepare)  # decimates
+                b = prepare_shape(tv, tf, config.geometry, network_prepare=UD2ENet.prepare)
                 out = model(a.prepared.inputs.to(device), b.prepared.inputs.to(device), both_directions=False)
                 anchors = full_resolution_source_anchors(a)
                 tf_ = type(out.transforms_st)(*(t.cpu() for t in out.transforms_st))
@@ -105,10 +113,11 @@ def main() -> None:
 
         step_ms = _time(train_step, args.repeats, sync)
         infer_ms = _time(inference, args.repeats, sync)
+        decimation_ms = _time(decimation, args.repeats, sync)
         met = "yes" if infer_ms <= 68 else "no"
         print(
             f"| {name} | {count_parameters(model) / 1e6:.2f}M | {step_ms:.0f} | {3.6e6 / step_ms:,.0f} | "
-            f"{infer_ms:.1f} | <= 68 | {met} |"
+            f"{infer_ms:.1f} | {decimation_ms:.1f} | <= 68 | {met} |"
         )
 
 

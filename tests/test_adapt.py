@@ -47,11 +47,19 @@ def model():
     return UD2ENet(TINY).eval()
 
 
-def _forward_chamfer(net, src, tgt) -> float:
+def _deformed(net, src, tgt) -> torch.Tensor:
     with torch.no_grad():
         tf = net(src.inputs, tgt.inputs, both_directions=False).transforms_st
-        deformed = apply_embedded_deformation(src.verts, src.nodes, tf.rot, tf.trans, src.anchors)
-        return float(chamfer_distance(deformed, tgt.verts))
+        return apply_embedded_deformation(src.verts, src.nodes, tf.rot, tf.trans, src.anchors)
+
+
+def _forward_chamfer(net, src, tgt) -> float:
+    return float(chamfer_distance(_deformed(net, src, tgt), tgt.verts))
+
+
+def _vertex_error(net, src, tgt) -> float:
+    """Mean distance of each deformed vertex to its own bent copy (the pair shares one vertex order)."""
+    return float((_deformed(net, src, tgt) - tgt.verts).norm(dim=1).mean())
 
 
 def test_adapting_lowers_the_objective_and_the_chamfer(model, pair):
@@ -59,8 +67,13 @@ def test_adapting_lowers_the_objective_and_the_chamfer(model, pair):
     result = adapt_network(model, src, tgt, WEIGHTS, steps=40, lr=3e-3)
     assert len(result.history) == 41 and result.history[0] == result.objective_before
     assert result.objective_after == min(result.history)
-    assert result.chamfer_after < 0.5 * result.chamfer_before
-    assert _forward_chamfer(result.model, src, tgt) < 0.5 * _forward_chamfer(model, src, tgt)
+    # Measured: Chamfer x0.07 and the true vertex error x0.21 (26 -> 5.5 cm on a 1.7 m capsule bent by 40
+    # degrees). Requiring most of the gap closed, not any decrease, is what shows adaptation fits the pair.
+    assert result.objective_after < 0.3 * result.objective_before
+    assert result.chamfer_after < 0.2 * result.chamfer_before
+    assert _forward_chamfer(result.model, src, tgt) < 0.2 * _forward_chamfer(model, src, tgt)
+    # Chamfer could fall by sliding points along the surface; the bend itself must be followed.
+    assert _vertex_error(result.model, src, tgt) < 0.4 * _vertex_error(model, src, tgt)
     with torch.no_grad():  # the returned copy is the best iterate: its objective is the reported one
         again = compute_objective(result.model(src.inputs, tgt.inputs), src, tgt, WEIGHTS, phase="cycle")
     assert float(again["total"]) == pytest.approx(result.objective_after, rel=1e-5)

@@ -165,14 +165,54 @@ def test_transfer_with_a1_equal_a0_is_b0_reconstruction(shapes):
     assert np.abs(own - b0.verts).max() > 1e-3  # the model really deforms: the check above could fail
 
 
+def moved_rotated_capsule() -> PreparedShape:
+    """The "rotated" capsule also moved off the origin, so that the centroid arithmetic c0' + c1 - c0 shows."""
+    capsule = trimesh.creation.capsule(height=1.5, radius=0.4, count=[12, 12])
+    capsule.apply_transform(trimesh.transformations.rotation_matrix(0.9, [1.0, 0.0, 0.0]))
+    capsule.apply_translation([0.3, -0.2, 0.5])
+    return prep(capsule)
+
+
+def embedded_deformation_loop(verts, nodes, rot, trans, anchors) -> np.ndarray:
+    """Eq. 1 written out vertex by vertex: v' = sum_k w_k (R_k (v - g_k) + g_k + t_k)."""
+    out = np.zeros_like(verts)
+    for v in range(len(verts)):
+        for n, w in zip(anchors.index[v].tolist(), anchors.weight[v].tolist()):
+            out[v] += w * (rot[n] @ (verts[v] - nodes[n]) + nodes[n] + trans[n])
+    return out
+
+
 def test_transfer_decodes_h1_minus_h0_plus_h0b(shapes):
+    """Against a reference built without ud2e.apps: the network's encoder and decoder, the latent arithmetic
+    and eq. 1 written out here, the centroids taken from the decimated meshes."""
+    from ud2e.inference import full_resolution_source_anchors
+
     model = make_model(identity=False)
-    a0, a1, b0 = shapes["capsule"], shapes["rotated"], shapes["sphere"]
-    h0, h1, h0b = (apps.global_embedding(model, s) for s in (a0, a1, b0))
-    expected = apps.decode_global(model, b0, h1 - h0 + h0b, center=b0.center + a1.center - a0.center)
+    a0, a1, b0 = shapes["capsule"], moved_rotated_capsule(), shapes["sphere"]
+    with torch.no_grad():
+        h0, h1 = (model.encode(s.prepared.inputs).global_feat for s in (a0, a1))
+        encoded = model.encode(b0.prepared.inputs)
+        h = h1 - h0 + encoded.global_feat
+        transforms = model.decode(encoded, h, src_canonical=model.canonical(encoded)).transforms
+    centroid = {name: np.asarray(s.decimation.verts, dtype=np.float64).mean(axis=0) for name, s in
+                (("a0", a0), ("a1", a1), ("b0", b0))}
+    nodes = b0.prepared.nodes.double().numpy()
+    own_frame = embedded_deformation_loop(b0.verts - centroid["b0"], nodes, transforms.rot.double().numpy(),
+                                          transforms.trans.double().numpy(), full_resolution_source_anchors(b0))
+    expected = own_frame + centroid["b0"] + centroid["a1"] - centroid["a0"]
     b1 = apps.transfer_pose(model, a0, a1, b0)
-    np.testing.assert_allclose(b1, expected, atol=1e-6)
-    assert np.abs(b1 - apps.transfer_pose(model, a0, a0, b0)).max() > 1e-4
+    np.testing.assert_allclose(b1, expected, atol=1e-5)
+    assert np.abs(b1 - apps.transfer_pose(model, a0, a0, b0)).max() > 1e-4  # h1 - h0 matters, so this can fail
+
+
+def test_transfer_onto_a0_itself_is_the_pair_prediction(shapes):
+    """B0 = A0 makes h1' = h1: the result is the network's own A0 -> A1 prediction (model forward, another path)."""
+    from ud2e.inference import predict_pair
+
+    model = make_model(identity=False)
+    a0, a1 = shapes["capsule"], moved_rotated_capsule()
+    deformed, _ = predict_pair(model, a0, a1)
+    np.testing.assert_allclose(apps.transfer_pose(model, a0, a1, a0), deformed, atol=1e-5)
 
 
 def test_decode_global_rejects_wrong_feature_shape(shapes):

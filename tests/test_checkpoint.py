@@ -1,7 +1,5 @@
 """Checkpoints: round trip under weights_only=True, atomic writes, clear errors for bad files, RNG states."""
 
-import collections
-import os
 import random
 
 import numpy as np
@@ -136,9 +134,19 @@ def test_rng_states_round_trip_through_a_checkpoint(tmp_path):
 
 
 def test_state_dict_order_and_dtypes_survive(tmp_path):
-    path, model, _ = write(tmp_path)
-    state = load_checkpoint(path)["model"]
-    assert isinstance(state, collections.OrderedDict) or isinstance(state, dict)
-    assert list(state) == list(model.state_dict())
-    assert all(state[k].dtype == v.dtype for k, v in model.state_dict().items())
-    assert os.path.getsize(path) > 0
+    model, optimizer = model_and_optimizer()
+    model.decoder.double()  # a float64 part and a float16 part: a silent cast to float32 would show
+    model.global_encoder.half()
+    save_checkpoint(tmp_path / "mixed.pt", model, optimizer, 3, {}, tiny_config())
+    state = load_checkpoint(tmp_path / "mixed.pt")["model"]
+    expected = model.state_dict()
+    assert list(state) == list(expected)
+    dtypes = {v.dtype for v in state.values()}
+    assert {torch.float16, torch.float32, torch.float64} <= dtypes
+    for key, value in expected.items():
+        assert state[key].dtype == value.dtype and torch.equal(state[key], value), key
+    fresh = UD2ENet(TINY_MODEL)
+    fresh.decoder.double()
+    fresh.global_encoder.half()
+    fresh.load_state_dict(state, strict=True)  # the loaded state fits a freshly built network as it is
+    assert_same_weights(fresh.state_dict(), expected)

@@ -97,6 +97,56 @@ def test_identity_baseline_matches_hand_computation(model):
     moved = src - src.mean(0) + tgt.mean(0)
     d = np.sqrt(((moved[:, None] - tgt[None]) ** 2).sum(-1))
     assert recon["identity"]["R_Ch"] == pytest.approx(50 * (d.min(1).mean() + d.min(0).mean()))
+    assert recon["identity"]["R_Gt"] == pytest.approx(100 * np.linalg.norm(moved - tgt, axis=1).mean(), rel=1e-9)
+
+
+class ShiftedGrids:
+    """Two copies of one flat 2 m x 2 m grid (n x n vertices, spacing h) whose truth is shifted along the rows.
+
+    Row k of the truth is vertex (i, j) on shape 0 and vertex (i, j + s_i) on shape 1, s_i = 1 on even rows i
+    and 3 on odd ones. The identity deformation puts every vertex on its twin, so its predicted map is
+    (i, j) -> (i, j): wrong by exactly s_i * h along a grid line, where the edge-path (Dijkstra) geodesic is exact.
+    """
+
+    name = "shifted-grids"
+    scale_to_metres = 1.0
+
+    def __init__(self, n: int = 21):
+        x, y = np.meshgrid(np.linspace(0.0, 2.0, n), np.linspace(0.0, 2.0, n), indexing="ij")
+        self.verts = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+        idx = np.arange(n * n).reshape(n, n)
+        a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+        self.faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+        self.h = 2.0 / (n - 1)
+        self.shift = np.where(np.arange(n) % 2 == 0, 1, 3)[:, None].repeat(n - 3, axis=1)  # s_i of every row k
+        rows, cols = np.meshgrid(np.arange(n), np.arange(n - 3), indexing="ij")
+        self.gt = (idx[rows, cols].ravel(), idx[rows, cols + self.shift].ravel())
+
+    def __len__(self):
+        return 2
+
+    def __getitem__(self, i):
+        return Shape(name=f"grid_{i}", verts=self.verts, faces=self.faces, gt_index=self.gt[i])
+
+
+def test_nonzero_errors_match_a_hand_computation(model):
+    data = ShiftedGrids()
+    report = evaluate_model(model, WHOLE, data, fast(), progress=False)
+    error = data.shift.ravel() * data.h  # metres, along grid lines
+    assert [(p["source"], p["target"]) for p in report["correspondence"]] == [(0, 1), (1, 0)]
+    for pair in report["correspondence"]:
+        # The deformed vertex and its projection are s_i h off (cm); so is the geodesic, over sqrt(area) = 2 m.
+        expected = {"C_De": 100 * error.mean(), "C_Pr": 100 * error.mean(), "geo": 100 * error.mean() / 2.0}
+        for key, value in expected.items():
+            assert pair["identity"][key] == pytest.approx(value, rel=1e-6), key  # float32 shapes
+            assert pair["model"][key] == pytest.approx(value, rel=1e-4), key
+    recon = report["reconstruction"][0]
+    assert recon["identity"]["R_Gt"] == pytest.approx(100 * error.mean(), rel=1e-6)
+    assert recon["identity"]["R_Ch"] == pytest.approx(0.0, abs=1e-6)  # the same surface
+    thresholds = np.asarray(report["pck"]["thresholds"])
+    pck = np.asarray(report["pck"]["identity"])
+    np.testing.assert_array_equal(pck[thresholds < 0.049], 0.0)  # no map is exact
+    np.testing.assert_allclose(pck[thresholds > 0.051], np.mean(data.shift == 1))  # s_i = 1: 0.1 m / 2 m = 0.05
 
 
 def test_translated_copies_are_matched_perfectly_by_the_baseline(model):
@@ -188,9 +238,11 @@ def test_adapted_method_fits_each_pair_better_than_the_model(model):
     report = evaluate_model(model, WHOLE, Blobs(), fast(max_pairs=2, max_targets=1, adapt_steps=25, adapt_lr=3e-3),
                             progress=False)
     assert set(report["means"]) == {"identity", "model", "adapted"}
-    for pair in report["correspondence"]:  # fine-tuned on the pair itself, it deforms closer to the target
-        assert pair["adapted"]["C_De"] < pair["model"]["C_De"]
-    assert report["reconstruction"][0]["adapted"]["R_Ch"] < report["reconstruction"][0]["model"]["R_Ch"]
+    # Fine-tuned on the pair itself, it deforms clearly closer to the target: measured 0.54 and 0.74 of the
+    # untrained model's C_De, 0.61 of its R_Ch; any decrease at all would not show that adaptation works.
+    for pair in report["correspondence"]:
+        assert pair["adapted"]["C_De"] < 0.85 * pair["model"]["C_De"]
+    assert report["reconstruction"][0]["adapted"]["R_Ch"] < 0.8 * report["reconstruction"][0]["model"]["R_Ch"]
     assert len(report["pck"]["adapted"]) == len(report["pck"]["thresholds"])
     text = metrics_markdown(report)
     assert "| adapted |" in text and "adapted C_De" in text

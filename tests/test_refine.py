@@ -139,31 +139,48 @@ def _perturbed_model() -> UD2ENet:
     return model.eval()
 
 
-def test_latent_optimization_reduces_chamfer():
+def test_latent_optimization_reaches_a_target_the_decoder_can_make():
+    """The target is the source decoded at a known h*, 0.5 |h| from the start: most of the gap must close.
+
+    The test this replaces fitted a stretched copy, which this decoder cannot produce: its output barely
+    depends on h_t (the source's and the copy's h_t give deformations 3 mm apart within 1.6 m of deformation),
+    so h_t could lower that Chamfer by 7-10% at most and a 5% threshold passed or failed by chance. Here
+    Chamfer 0 is reachable; 60 steps measured x0.008 in Chamfer, 1.1 mm left of the 12.5 mm start gap.
+    """
     verts, faces = _capsule()
     src = _prepared(verts, faces, network=True)
-    target_verts = verts * np.array([1.0, 1.0, 1.25])
-    tgt = _prepared(target_verts, faces, network=True)
     model = _perturbed_model()
     before = {k: v.clone() for k, v in model.state_dict().items()}
+    with torch.no_grad():
+        encoded = model.encode(src.inputs)
+        h0 = encoded.global_feat  # the start: tgt_inputs below are the source's own
+        direction = torch.randn(h0.shape, generator=torch.Generator().manual_seed(1))
+        h_star = h0 + 0.5 * h0.norm() * direction / direction.norm()
+
+        def deform(h):
+            transforms = model.decode(encoded, h).transforms
+            return apply_embedded_deformation(src.verts, src.nodes, *transforms, src.anchors)
+
+        target, start = deform(h_star), deform(h0)
     result = optimize_target_latent(
-        model, src.inputs, tgt.inputs, src.verts, src.nodes, src.anchors, tgt.verts, steps=30, lr=0.5
+        model, src.inputs, src.inputs, src.verts, src.nodes, src.anchors, target, steps=60, lr=0.1
     )
-    # A random tiny decoder can only move so far with h_t alone (about 7% here); no optimization gives 0%.
-    assert result.chamfer_after < 0.95 * result.chamfer_before
-    assert len(result.history) == 31 and result.chamfer_after == min(result.history)
+    assert result.chamfer_after < 0.05 * result.chamfer_before
+    with torch.no_grad():
+        reached = deform(result.global_feat)
+    gap = float((start - target).norm(dim=1).mean())
+    assert gap > 5e-3  # the start is really off (12.5 mm), so the next check can fail
+    assert float((reached - target).norm(dim=1).mean()) < 0.2 * gap
+    assert len(result.history) == 61 and result.chamfer_after == min(result.history)
     # Weights fixed and without gradient; the returned transforms are those of the returned h_t.
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
     assert all(p.grad is None for p in model.parameters())
     with torch.no_grad():
-        encoded = model.encode(src.inputs)
         decoded = model.decode(encoded, result.global_feat).transforms
-        assert torch.allclose(decoded.trans, result.transforms.trans, atol=1e-6)
-        h0 = model.encode(tgt.inputs).global_feat
-        initial = model(src.inputs, tgt.inputs, both_directions=False).transforms_st
-    deformed = apply_embedded_deformation(src.verts, src.nodes, *initial, src.anchors)
-    assert float(alignment_chamfer(deformed, tgt.verts)) == pytest.approx(result.chamfer_before, rel=1e-4)
-    assert not torch.equal(result.global_feat, h0)
+        initial = model(src.inputs, src.inputs, both_directions=False).transforms_st
+    assert torch.allclose(decoded.trans, result.transforms.trans, atol=1e-6)
+    deformed = apply_embedded_deformation(src.verts, src.nodes, *initial, src.anchors)  # step 0: the network's own
+    assert float(alignment_chamfer(deformed, target)) == pytest.approx(result.chamfer_before, rel=1e-4)
 
 
 def test_latent_zero_steps_is_the_network_prediction():

@@ -1,14 +1,27 @@
 """The README's first command, `ud2e demo`, run for real with the bundled model on the bundled pair."""
 
+import importlib.resources
 import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
+from scipy.spatial import cKDTree
 
 from ud2e.checkpoint import load_checkpoint
 from ud2e.cli import main
 from ud2e.config import load_config
 from ud2e.match import default_checkpoint
 from ud2e.mesh.io import load_mesh
+
+ASSETS = Path(str(importlib.resources.files("ud2e") / "assets"))
+# "C_De 15.3 cm, C_Pr 2.1 cm (source only centred on the target: C_De 33.9 cm, C_Pr 9.8 cm)"
+ERRORS = re.compile(r"C_De ([\d.]+) cm, C_Pr ([\d.]+) cm \(source only centred on the target: "
+                    r"C_De ([\d.]+) cm, C_Pr ([\d.]+) cm\)")
 
 
 def test_bundled_checkpoint_loads_and_is_the_cpu_network():
@@ -21,7 +34,9 @@ def test_demo_writes_a_match_and_reports_its_error(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "C_De" in printed and "centred on the target" in printed
+    found = ERRORS.search(printed)
+    assert found, printed
+    c_de, c_pr, identity_de, identity_pr = map(float, found.groups())
     for name in ("deformed.ply", "correspondence.txt", "report.json", "match.png"):
         assert (out / name).stat().st_size > 0
     deformed = load_mesh(out / "deformed.ply")
@@ -30,5 +45,62 @@ def test_demo_writes_a_match_and_reports_its_error(tmp_path, capsys):
     assert corr.shape == (13348,) and corr.min() >= 0 and corr.max() < 6000
     report = json.loads((out / "report.json").read_text())
     assert report["chamfer"]["after"] < report["chamfer"]["before"]
-    # A second run over its own earlier result replaces it (the folder holds a ud2e result).
-    assert main(["demo", "--out", str(out)]) == 0
+
+    # The printed errors are those of the written result, recomputed here from the files and the truth.
+    source, target = load_mesh(ASSETS / "demo_source.ply"), load_mesh(ASSETS / "demo_target.ply")
+    truth = np.load(ASSETS / "demo_truth.npz")["target_of_source"].astype(np.int64)
+    assert c_de == pytest.approx(100 * np.linalg.norm(deformed.verts - target.verts[truth], axis=1).mean(), abs=0.051)
+    projected = cKDTree(target.verts).query(deformed.verts)[1]  # each deformed vertex's nearest target vertex
+    assert c_pr == pytest.approx(100 * np.linalg.norm(target.verts[projected] - target.verts[truth], axis=1).mean(),
+                                 abs=0.051)
+    centred = source.verts - source.verts.mean(axis=0) + target.verts.mean(axis=0)
+    assert identity_de == pytest.approx(100 * np.linalg.norm(centred - target.verts[truth], axis=1).mean(), abs=0.051)
+    # The bundled model must do clearly better than doing nothing (README: 33.9 -> 15.3 cm).
+    assert c_de < 0.6 * identity_de and c_pr < identity_pr
+    # A second run into its own earlier result is refused (nothing is lost) unless --overwrite.
+    assert main(["demo", "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert main(["demo", "--out", str(out), "--overwrite"]) == 0
+
+
+def test_demo_picture_has_an_error_panel(tmp_path):
+    """With the known correspondence, match.png adds the map's error on the source (a fourth panel)."""
+    import matplotlib.image
+    import torch
+
+    from ud2e.checkpoint import save_checkpoint
+    from ud2e.config import GeometryConfig, ModelConfig, RunConfig
+    from ud2e.demo import run_demo
+    from ud2e.nn.model import UD2ENet
+
+    tiny = RunConfig(name="tiny", model=ModelConfig(channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4,
+                                                    intrinsic_hidden=16, extrinsic_hidden=(16, 16),
+                                                    decoder_channels=8, head_hidden=8),
+                     geometry=GeometryConfig(decimate_to=300))
+    torch.manual_seed(0)
+    save_checkpoint(tmp_path / "tiny.pt", UD2ENet(tiny.model), None, 0, {}, tiny)
+    lines = list(run_demo(tmp_path / "demo", checkpoint=tmp_path / "tiny.pt"))
+    assert any("C_De" in line for line in lines)
+    height, width = matplotlib.image.imread(tmp_path / "demo" / "match.png").shape[:2]
+    assert width > 1.2 * height  # four panels wide, two views high
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    """`ud2e ARGS` as a separate process, as a user starts it."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    return subprocess.run([sys.executable, "-m", "ud2e", *args], env=env, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("bad", ["threads", "folder"])
+def test_demo_errors_are_one_line_and_exit_2_as_a_process(tmp_path, bad):
+    """A user's folder that is not a ud2e result, or a bad option: one line naming it, exit 2, nothing written."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("not a match result")
+    args, named = (["--threads", "0"], "--threads must be >= 1, got 0") if bad == "threads" else ([], str(out))
+    done = run_cli("demo", "--out", str(out), *args)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ud2e demo: error: ") and named in lines[0], done.stderr
+    assert done.stdout == ""
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # the user's folder is left as it was

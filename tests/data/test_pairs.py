@@ -1,9 +1,9 @@
-"""Pair lists and the random pair stream, checked against a naive double loop."""
+"""Pair lists, checked against a naive double loop."""
 
 import numpy as np
 import pytest
 
-from ud2e.data.pairs import RandomPairSampler, _validate_kind, faust_pairs, sample_pairs
+from ud2e.data.pairs import _validate_kind, faust_pairs, sample_pairs
 
 
 class People:
@@ -92,51 +92,3 @@ def test_sample_pairs_seeded_distinct_and_of_the_kind():
 def test_sample_pairs_large_dataset_needs_no_pair_list():
     pairs = sample_pairs(100_000, 10, seed=3)  # 10^10 pairs: sampling works on pair numbers
     assert len(pairs) == 10 and all(i != j for i, j in pairs)
-
-
-def test_sampler_is_seeded_and_covers_every_pair():
-    stream = RandomPairSampler(10, seed=5).take(3000)
-    assert stream == RandomPairSampler(10, seed=5).take(3000)
-    assert stream != RandomPairSampler(10, seed=6).take(3000)
-    assert all(i != j for i, j in stream)
-    assert set(stream) == set(naive_pairs(list(range(10)), "all"))  # 90 pairs, 3000 draws
-    counts = np.bincount([i for i, _ in stream], minlength=10)
-    assert counts.min() > 200  # sources uniform: 300 expected each
-
-
-def test_sampler_resumes_exactly():
-    sampler = RandomPairSampler(30, seed=11)
-    stream = sampler.take(2500)  # crosses two block boundaries
-    state = RandomPairSampler(30, seed=11)
-    state.take(1000)
-    saved = state.state_dict()
-    assert saved == {"seed": 11, "position": 1000}
-    resumed = RandomPairSampler(30, seed=0)
-    resumed.load_state_dict(saved)
-    assert resumed.take(1500) == stream[1000:]
-    assert RandomPairSampler(30, seed=11, position=2000).take(500) == stream[2000:]
-    with pytest.raises(ValueError, match="state must be"):
-        resumed.load_state_dict({"position": 3})
-
-
-def test_sampler_shards_interleave_the_global_stream():
-    world = 3
-    whole = RandomPairSampler(12, seed=2).take(600)
-    shards = [RandomPairSampler(12, seed=2, rank=r, world_size=world).take(200) for r in range(world)]
-    for r in range(world):
-        assert shards[r] == whole[r::world]
-    resumed = RandomPairSampler(12, seed=2, rank=1, world_size=world, position=150)
-    assert resumed.take(50) == shards[1][150:]
-    with pytest.raises(ValueError, match="need 0 <= rank < world_size"):
-        RandomPairSampler(12, seed=2, rank=3, world_size=3)
-
-
-def test_sampler_kinds():
-    intra = RandomPairSampler(100, seed=0, subjects=FAUST_SUBJECTS, kind="intra").take(500)
-    assert all(i // 10 == j // 10 and i != j for i, j in intra)
-    inter = RandomPairSampler(100, seed=0, subjects=FAUST_SUBJECTS, kind="inter").take(500)
-    assert all(i // 10 != j // 10 for i, j in inter)
-    with pytest.raises(ValueError, match="1 shapes have no all pairs"):
-        RandomPairSampler(1, seed=0)
-    with pytest.raises(ValueError, match="have no intra pairs"):
-        RandomPairSampler(3, seed=0, subjects=[0, 1, 2], kind="intra")

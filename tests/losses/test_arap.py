@@ -87,7 +87,20 @@ def test_gradient_is_finite_and_zero_at_identity():
     rot = torch.eye(3, dtype=torch.float64).repeat(len(nodes), 1, 1).requires_grad_()
     trans = torch.zeros_like(nodes, requires_grad=True)
     grads = torch.autograd.grad(arap_loss(nodes, rot, trans, edges), (rot, trans))
-    assert all(torch.count_nonzero(g) == 0 for g in grads)
+    assert all(bool(torch.isfinite(g).all()) and torch.count_nonzero(g) == 0 for g in grads)
+    # One node moved: its edges have residuals, every other edge has r = 0 exactly (where |r| has no
+    # derivative); the gradient stays finite everywhere and is nonzero only at the moved node and its neighbours.
+    moved = torch.zeros_like(nodes)
+    moved[0] = torch.tensor([0.1, -0.2, 0.05], dtype=torch.float64)
+    trans = moved.requires_grad_()
+    grads = torch.autograd.grad(arap_loss(nodes, rot, trans, edges), (rot, trans))
+    assert all(bool(torch.isfinite(g).all()) for g in grads)
+    touched = torch.unique(edges[:, (edges == 0).any(dim=0)])
+    assert set(torch.nonzero(grads[1].abs().sum(dim=1)).flatten().tolist()) == set(touched.tolist())
+    for small in (1e-8, 1e-20):  # residuals far below sqrt(eps): no overflow, no 0 / 0
+        trans = (small * moved).requires_grad_()
+        grads = torch.autograd.grad(arap_loss(nodes, rot, trans, edges), (rot, trans))
+        assert all(bool(torch.isfinite(g).all()) for g in grads)
 
 
 @pytest.mark.parametrize("squared", [False, True])

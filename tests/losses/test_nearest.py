@@ -63,11 +63,18 @@ def test_cdist_chunks_agree(monkeypatch):
     assert torch.equal(nearest_indices(x, y, method="cdist"), nearest_naive(x, y))
 
 
-def test_no_gradient_and_input_untouched():
-    x = torch.randn(10, 3, requires_grad=True)
-    y = torch.randn(8, 3, requires_grad=True)
-    index = nearest_indices(x, y)
-    assert not index.requires_grad and x.grad is None
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("batched", [False, True], ids=["one-mesh", "two-meshes"])
+def test_no_gradient_and_input_untouched(method, batched):
+    gen = torch.Generator().manual_seed(5)
+    x = torch.randn(10, 3, generator=gen, dtype=torch.float64).requires_grad_()
+    y = torch.randn(8, 3, generator=gen, dtype=torch.float64).requires_grad_()
+    x_before, y_before = x.detach().clone(), y.detach().clone()
+    batches = (torch.tensor([0] * 4 + [1] * 6), torch.tensor([0] * 3 + [1] * 5)) if batched else (None, None)
+    index = nearest_indices(x, y, *batches, method=method)
+    assert not index.requires_grad and x.grad is None and y.grad is None
+    assert torch.equal(x.detach(), x_before) and torch.equal(y.detach(), y_before)  # coordinates unchanged
+    assert x.requires_grad and y.requires_grad
 
 
 def test_float64_and_point_on_top():

@@ -1,5 +1,7 @@
-"""Pair lists for evaluation (every ordered pair, intra- or inter-subject, or a seeded subset) and the seeded,
-resumable, shardable random pair stream for template-free training.
+"""Pair lists for evaluation: every ordered pair, intra- or inter-subject, or a seeded subset.
+
+Training draws its random pairs elsewhere (`ud2e.data.pair_stream.PairStream`, a pure function of the seed,
+the rank and the pair number).
 
 An ordered pair (i, j) never has i == j. "intra" pairs share a subject (same person, different pose),
 "inter" pairs do not, "all" is both. Pairs are numbered source-major: all targets of source 0 in increasing
@@ -10,14 +12,13 @@ Shapes: pair lists are lists of (i, j) int tuples.
 
 from __future__ import annotations
 
-from collections.abc import Hashable, Iterator, Sequence
+from collections.abc import Hashable, Sequence
 from typing import Any, Literal
 
 import numpy as np
 
 PairKind = Literal["intra", "inter", "all"]
 _KINDS = ("intra", "inter", "all")
-_BLOCK = 1024  # RandomPairSampler draws pair numbers in blocks of this many from one seeded generator
 
 
 def _validate_kind(kind: str) -> None:
@@ -122,75 +123,3 @@ def sample_pairs(
         raise ValueError(f"asked for {n_pairs} {kind} pairs, but {n_shapes} shapes have only {numbering.count}")
     numbers = np.random.default_rng(seed).choice(numbering.count, size=n_pairs, replace=False)
     return sorted(numbering.pair(int(k)) for k in numbers)
-
-
-class RandomPairSampler(Iterator[tuple[int, int]]):
-    """Endless seeded stream of random (source, target) pairs, i != j, for template-free training.
-
-    Pair number k of the stream depends only on (seed, k): numbers are drawn in blocks of 1024 from
-    `numpy.random.default_rng([seed, block])`. Rank r of a world of w takes stream numbers r, r + w, r + 2w ...,
-    so the ranks never share a draw. The state is (seed, position), position counting the pairs this sampler
-    has yielded: restoring it resumes exactly.
-
-    Args:
-        n_shapes: number of shapes (at least 2).
-        seed: the run's seed.
-        subjects: subject of each shape, needed for kind "intra" or "inter".
-        kind: "intra", "inter" or "all".
-        rank: this process's rank, 0 <= rank < world_size.
-        world_size: number of processes sharing the stream.
-        position: pairs already consumed (to resume).
-    """
-
-    def __init__(
-        self,
-        n_shapes: int,
-        seed: int,
-        *,
-        subjects: Sequence[Hashable] | np.ndarray | None = None,
-        kind: PairKind = "all",
-        rank: int = 0,
-        world_size: int = 1,
-        position: int = 0,
-    ):
-        if world_size < 1 or not 0 <= rank < world_size:
-            raise ValueError(f"need 0 <= rank < world_size, got rank={rank}, world_size={world_size}")
-        if position < 0:
-            raise ValueError(f"position must be >= 0, got {position}")
-        self._numbering = _PairNumbering(n_shapes, subjects, kind)
-        if self._numbering.count == 0:
-            raise ValueError(f"{n_shapes} shapes have no {kind} pairs (subjects: {subjects})")
-        self.n_shapes, self.seed, self.kind = n_shapes, int(seed), kind
-        self.rank, self.world_size, self.position = rank, world_size, position
-        self._block: tuple[int, np.ndarray] | None = None  # (block number, its pair numbers)
-
-    def pair_at(self, stream_index: int) -> tuple[int, int]:
-        """Pair number `stream_index` of the global (unsharded) stream."""
-        block, offset = divmod(stream_index, _BLOCK)
-        if self._block is None or self._block[0] != block:
-            rng = np.random.default_rng([self.seed, block])
-            self._block = (block, rng.integers(self._numbering.count, size=_BLOCK))
-        return self._numbering.pair(int(self._block[1][offset]))
-
-    def __iter__(self) -> RandomPairSampler:
-        return self
-
-    def __next__(self) -> tuple[int, int]:
-        pair = self.pair_at(self.position * self.world_size + self.rank)
-        self.position += 1
-        return pair
-
-    def take(self, count: int) -> list[tuple[int, int]]:
-        """The next `count` pairs."""
-        return [next(self) for _ in range(count)]
-
-    def state_dict(self) -> dict[str, int]:
-        """`{"seed", "position"}`, enough (with the same constructor arguments) to resume exactly."""
-        return {"seed": self.seed, "position": self.position}
-
-    def load_state_dict(self, state: dict[str, int]) -> None:
-        """Resume from `state_dict()`."""
-        if set(state) != {"seed", "position"} or state["position"] < 0:
-            raise ValueError(f"state must be {{'seed': int, 'position': int >= 0}}, got {state}")
-        self.seed, self.position = int(state["seed"]), int(state["position"])
-        self._block = None
