@@ -137,6 +137,16 @@ def _mean_over_ranks(row: dict[str, float], world: int, device: torch.device) ->
     return {name: float(v) / world for name, v in zip(_LOGGED, t.tolist())}
 
 
+def _gather_windows(window: dict[str, float], world: int, device: torch.device) -> list[dict[str, float]]:
+    """The partly filled log window of every rank, rank by rank (what each must resume with)."""
+    if world <= 1:
+        return [dict(window)]
+    mine = torch.tensor([window[name] for name in _LOGGED], dtype=torch.float64, device=device)
+    gathered = [torch.empty_like(mine) for _ in range(world)]
+    dist.all_gather(gathered, mine)
+    return [{name: float(v) for name, v in zip(_LOGGED, t.tolist())} for t in gathered]
+
+
 def _read_rows(path: Path) -> list[dict[str, str]]:
     """Complete rows of a CSV log (a row cut short by a kill has missing fields and is dropped)."""
     if not path.exists():
@@ -313,7 +323,7 @@ def train(
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
 
-    pairs_per_step = tc.pairs_per_step * tc.batch_pairs  # pair numbers of the stream one step reads
+    pairs_per_step = tc.pairs_per_step * tc.batch_pairs * world  # pairs of the shared stream one step reads
     stream = PairStream(dataset, config.geometry, seed=tc.seed, rank=rank, world_size=world,
                         network_prepare=UD2ENet.prepare, yaw_deg=tc.yaw_deg,
                         spectral=config.losses.uses_spectral, yaw_after=tc.yaw_after * pairs_per_step,
@@ -334,7 +344,9 @@ def train(
         val_set = ValidationSet.build(val_dataset, config, seed=tc.seed)
 
     log_file = writer = tb = bar = None
-    window = {name: float(v) for name, v in saved.get("window", {}).items()} or dict.fromkeys(_LOGGED, 0.0)
+    # Every rank resumes its own partly filled log window (checkpoints before per-rank windows hold one).
+    own_window = saved["windows"][rank] if "windows" in saved else saved.get("window", {})
+    window = {name: float(v) for name, v in own_window.items()} or dict.fromkeys(_LOGGED, 0.0)
     window_steps = int(saved.get("window_steps", 0))
     cycle_sum, cycle_steps = float(saved.get("cycle_sum", 0.0)), int(saved.get("cycle_steps", 0))
     elapsed0 = float(saved.get("elapsed", 0.0))
@@ -410,6 +422,8 @@ def train(
                     with (out / "validation.jsonl").open("a") as f:
                         f.write(json.dumps({"step": step, "phase": tracker.phase, **metrics}) + "\n")
                     last = {**last, **{f"val_{k}": v for k, v in metrics.items()}}
+                if val_dataset is None:  # the training cycle term, averaged over the ranks
+                    cycle_value = _mean_over_ranks({name: cycle_value for name in _LOGGED}, world, device)["cycle"]
                 tracker.update(step, _broadcast_float(cycle_value, world, device), tc)
 
             if max_seconds is not None:
@@ -417,10 +431,13 @@ def train(
                 if _broadcast_float(out_of_time, world, device) > 0:
                     stop = step  # as if interrupted here: checkpoint now, `resume=True` continues the schedule
 
+            if step % tc.checkpoint_every == 0 or step == stop:
+                windows = _gather_windows(window, world, device)  # every rank takes part
             if rank == 0 and (step % tc.checkpoint_every == 0 or step == stop):
                 extra = {
                     "rng": capture_rng(),
-                    "progress": {"window": window, "window_steps": window_steps, "cycle_sum": cycle_sum,
+                    "progress": {"window": window, "windows": windows, "window_steps": window_steps,
+                                 "cycle_sum": cycle_sum,
                                  "cycle_steps": cycle_steps, "elapsed": elapsed0 + time.perf_counter() - t0},
                 }
                 save_checkpoint(ckpt_path, model, optimizer, step, tracker.state(), config, extra=extra)
@@ -450,6 +467,6 @@ def train(
     if created_group:
         dist.destroy_process_group()
     seconds = time.perf_counter() - t0
-    pairs_per_second = (step - start) * pairs_per_step * world / seconds if seconds > 0 else 0.0
+    pairs_per_second = (step - start) * pairs_per_step / seconds if seconds > 0 else 0.0
     return {"step": step, "phase": tracker.phase, "seconds": elapsed0 + seconds,
             "pairs_per_second": pairs_per_second, **last}

@@ -29,10 +29,16 @@ def test_items_are_a_pure_function_of_the_pair_number(data):
     assert [a.pair(i) for i in range(20)] != [PairStream(data, GEOMETRY, seed=4).pair(i) for i in range(20)]
 
 
-def test_ranks_draw_from_disjoint_shards(data):
-    ranks = [PairStream(data, GEOMETRY, rank=r, world_size=2) for r in range(2)]
-    drawn = [{k for i in range(50) for k in stream.pair(i)} for stream in ranks]
-    assert drawn[0] == {0, 2, 4} and drawn[1] == {1, 3, 5}
+def test_ranks_interleave_one_shared_stream(data):
+    # Rank r's pair i is pair i * W + r of the one-process stream: W ranks together read what one process
+    # reading W pairs per step would (hierarchies included).
+    one = PairStream(data, GEOMETRY, seed=7)
+    ranks = [PairStream(data, GEOMETRY, seed=7, rank=r, world_size=2) for r in range(2)]
+    for i in range(10):
+        for r, stream in enumerate(ranks):
+            assert stream.pair(i) == one.pair(2 * i + r) and stream.yaw(i) == one.yaw(2 * i + r)
+    (s0, _), (s1, _) = ranks[1][3], one[7]
+    assert torch.equal(s0.hierarchy.clusters[0], s1.hierarchy.clusters[0])
 
 
 def test_yaw_rotation_is_a_rotation_about_y():

@@ -45,7 +45,9 @@ class PairStream(Dataset):
         dataset: a shape dataset (see ud2e.data): `len()` and `[i] -> Shape`.
         geometry: decimation, levels and control-node assignment.
         seed: the run's seed.
-        rank, world_size: distributed training takes one shard of the shapes per rank.
+        rank, world_size: under distributed training rank r reads the global pairs r, r + W, r + 2W, ... of
+            one stream over all shapes, so that W ranks together read at each step exactly the pairs one
+            process reading W times as many per step would (the same result, up to float rounding).
         indices: the shape indices to train on (the validation split left out), default all.
         network_prepare: `UD2ENet.prepare`, run here so workers build the network's tables.
         length: nominal number of pairs (the loader's sampler picks which pair numbers are read).
@@ -54,9 +56,9 @@ class PairStream(Dataset):
         spectral: also give every mesh its Laplace-Beltrami eigenbasis (`geometry.spectral_k` functions,
             cached with the mesh) for the functional-map terms.
         near_pairs: (start, until): a curriculum (ud2e.data.curriculum): pair i takes its target among the
-            source's k nearest shapes, k growing from `start` to 512 until pair `until`, then uniform; None:
-            uniform pairs throughout (the paper).
-        yaw_after: pairs before the yaw augmentation starts (a warm-up without turns).
+            source's k nearest shapes, k growing from `start` to 512 until pair `until` (counted over all
+            ranks), then uniform; None: uniform pairs throughout (the paper).
+        yaw_after: pairs (over all ranks) before the yaw augmentation starts (a warm-up without turns).
         batch_pairs: pairs per item, packed into one batch per side (1: one pair per item).
         self_pairs: fraction of pairs whose target is the source itself (its own, differently randomized
             hierarchy, and the yaw turn if any): what a shape matched onto itself should give is the identity.
@@ -84,13 +86,14 @@ class PairStream(Dataset):
         if not 0.0 <= yaw_deg <= 180.0:
             raise ValueError(f"yaw_deg must be in [0, 180], got {yaw_deg!r}")
         all_indices = np.arange(len(dataset)) if indices is None else np.asarray(indices)
-        shard = all_indices[rank::world_size] if len(all_indices) >= 2 * world_size else all_indices
+        shard = all_indices
         if len(shard) < 2:
-            raise ValueError(f"training needs at least 2 shapes per rank, got {len(shard)}")
+            raise ValueError(f"training needs at least 2 shapes, got {len(shard)}")
         self.dataset = dataset
         self.geometry = geometry
         self.seed = seed
         self.rank = rank
+        self.world_size = world_size
         self.shard = shard
         self.network_prepare = network_prepare
         self.length = length
@@ -116,22 +119,27 @@ class PairStream(Dataset):
     def __len__(self) -> int:
         return self.length
 
+    def global_number(self, i: int) -> int:
+        """The number of this rank's pair (or item) i in the stream all ranks share (i itself on one rank)."""
+        return i * self.world_size + self.rank
+
     def pair(self, i: int) -> tuple[int, int]:
         """The shape indices of pair i (source != target, but for the `self_pairs` fraction)."""
-        rng = np.random.default_rng([self.seed, self.rank, i])
+        g = self.global_number(i)
+        rng = np.random.default_rng([self.seed, 0, g])
         a, b = rng.choice(len(self.shard), size=2, replace=False)
         if self.curriculum is not None:
-            near = self.curriculum.target(int(a), i, np.random.default_rng([self.seed, self.rank, i, 3]))
+            near = self.curriculum.target(int(a), g, np.random.default_rng([self.seed, 0, g, 3]))
             b = b if near is None else near
-        if self.self_pairs > 0 and np.random.default_rng([self.seed, self.rank, i, 4]).random() < self.self_pairs:
+        if self.self_pairs > 0 and np.random.default_rng([self.seed, 0, g, 4]).random() < self.self_pairs:
             b = a
         return int(self.shard[a]), int(self.shard[b])
 
     def yaw(self, i: int) -> float:
         """The rotation (radians, about +Y) applied to the target of pair i; 0 without augmentation."""
-        if self.yaw_deg == 0.0 or i < self.yaw_after:
+        if self.yaw_deg == 0.0 or self.global_number(i) < self.yaw_after:
             return 0.0
-        rng = np.random.default_rng([self.seed, self.rank, i, 2])
+        rng = np.random.default_rng([self.seed, 0, self.global_number(i), 2])
         return float(np.radians(rng.uniform(-self.yaw_deg, self.yaw_deg)))
 
     def mesh(self, index: int) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +167,8 @@ class PairStream(Dataset):
         """Pair i as one-mesh source and target batches; with `batch_pairs` B > 1, pairs iB .. iB + B - 1
         packed into B-mesh batches (one forward pass for all of them, which pays on a GPU)."""
         numbers = [i] if self.batch_pairs == 1 else range(i * self.batch_pairs, (i + 1) * self.batch_pairs)
-        gen = torch.Generator().manual_seed(int(np.random.default_rng([self.seed, self.rank, i, 1]).integers(2**62)))
+        seed = np.random.default_rng([self.seed, 0, self.global_number(i), 1]).integers(2**62)
+        gen = torch.Generator().manual_seed(int(seed))
         sides: list[list[tuple[np.ndarray, np.ndarray, SpectralBasis | None]]] = [[], []]
         for k in numbers:
             s, t = self.pair(k)
