@@ -44,10 +44,12 @@ VARIANTS: dict[str, dict[str, float]] = {
 }
 
 
-def probe_config(steps: int, weights: LossWeights, model: ModelConfig = MODEL) -> RunConfig:
-    """The probe's run: the paper's schedule shape with the cycle term kept throughout (as the cpu preset)."""
+def probe_config(steps: int, weights: LossWeights, model: ModelConfig = MODEL, near_pairs: int = 0) -> RunConfig:
+    """The probe's run: the paper's schedule shape with the cycle term kept throughout (as the cpu preset);
+    with `near_pairs`, the pair curriculum widens from that many nearest shapes to all over half the steps."""
     train_cfg = TrainConfig(steps=steps, workers=0, val_every=steps, val_pairs=2, checkpoint_every=steps,
-                            log_every=50, cycle_min_steps=steps, cycle_patience=3, cycle_max_fraction=1.0)
+                            log_every=50, cycle_min_steps=steps, cycle_patience=3, cycle_max_fraction=1.0,
+                            near_pairs=near_pairs, near_pairs_until=steps // 2 if near_pairs else 0)
     return RunConfig(name="probe", model=model, geometry=GEOMETRY, losses=weights, train=train_cfg)
 
 
@@ -72,9 +74,9 @@ def mean_c_de(model: UD2ENet | None, pairs) -> float:
 
 
 def run_variant(name: str, weights: LossWeights, steps: int, every: int, train_set, train_pairs, held_pairs,
-                work: Path, model_config: ModelConfig = MODEL) -> dict:
-    out = work / name.replace(" ", "_").replace(",", "").replace("+", "")
-    config = probe_config(steps, weights, model_config)
+                work: Path, model_config: ModelConfig = MODEL, near_pairs: int = 0) -> dict:
+    out = work / name.replace(" ", "_").replace(",", "").replace("+", "").replace("(", "").replace(")", "")
+    config = probe_config(steps, weights, model_config, near_pairs)
     torch.manual_seed(0)
     curve, t0 = [], time.perf_counter()
     marks = list(range(every, steps, every)) + [steps] if every else [steps]
@@ -104,6 +106,8 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=0, help="also score every N steps (a curve); 0: end only")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as measured)")
     parser.add_argument("--lookup", action="store_true", help="add the target lookup stage (ModelConfig.lookup)")
+    parser.add_argument("--near-pairs", type=int, default=0,
+                        help="pair curriculum: start from each source's N nearest shapes (0: off, default)")
     parser.add_argument("--json", type=Path, default=None, help="write every curve to this file")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -121,8 +125,9 @@ def main() -> None:
         for name, overrides in variants.items():
             weights = dataclasses.replace(LossWeights(), **overrides)
             name = f"{name} (lookup)" if args.lookup else name
+            name = f"{name} (near pairs {args.near_pairs})" if args.near_pairs else name
             results.append(run_variant(name, weights, args.steps, args.every, train_set, train_pairs,
-                                       held_pairs, Path(tmp), model_config))
+                                       held_pairs, Path(tmp), model_config, args.near_pairs))
     print(f"\nC_De after {args.steps} steps (cm; 8 training poses, 56 pairs; 4 held-out poses, 12 pairs; "
           f"{args.threads} thread(s))\n")
     print("| objective | training poses | held-out poses | x identity (train / held-out) | s |")
