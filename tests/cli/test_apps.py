@@ -73,7 +73,8 @@ def test_retrieve_dataset_spec_and_cache_reuse(files, tmp_path):
     # Rewrite the cache with the names reversed: a second run must read it (and so rank by the reversed names).
     cached["names"] = cached["names"][::-1].copy()
     np.savez(out / "embeddings.npz", **cached)
-    assert run_cli(*args) == 0
+    assert run_cli(*args) == 2  # an earlier result is kept unless --overwrite
+    assert run_cli(*args, "--overwrite") == 0
     second = json.loads((out / "retrieval.json").read_text())["results"]
     reverse = {name: rev for name, rev in zip(cached["names"][::-1], cached["names"])}
     assert [r["name"] for r in second] == [reverse[r["name"]] for r in first]
@@ -162,6 +163,22 @@ def test_retrieve_bad_input_exits_2(files, tmp_path, capsys, case, match):
     code = run_cli("retrieve", query, "--candidates", cands, "-k", k, "-o", tmp_path / "o", "--checkpoint", ckpt)
     assert code == 2
     assert match in one_error_line(capsys, "retrieve")
+
+
+@pytest.mark.parametrize("command", ["transfer", "interpolate", "retrieve"])
+def test_a_folder_with_files_is_refused_and_overwrite_keeps_the_users_own(files, tmp_path, capsys, command):
+    root, ckpt = files
+    shape = root / "query.ply"
+    argv = {"transfer": [shape, shape, shape], "interpolate": [shape, shape, "--steps", 2],
+            "retrieve": [shape, "--candidates", root / "cands", "-k", 1]}[command]
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert run_cli(command, *argv, "-o", out, "--checkpoint", ckpt) == 2
+    assert "--overwrite" in one_error_line(capsys, command)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]  # refused before any work: nothing written
+    assert run_cli(command, *argv, "-o", out, "--checkpoint", ckpt, "--overwrite") == 0
+    assert (out / "notes.txt").read_text() == "mine" and len(list(out.iterdir())) > 1
 
 
 def test_transfer_and_interpolate_bad_input_exit_2(files, tmp_path, capsys):

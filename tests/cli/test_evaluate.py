@@ -84,6 +84,20 @@ def test_max_pairs_bounds_the_reconstructions_too_and_the_bundled_model_is_the_d
     assert "1 pairs (" in out and "1 reconstructions (" in out
 
 
+def test_an_earlier_evaluation_is_kept_unless_overwrite(data, capsys):
+    out_dir = data / "out_again"
+    out_dir.mkdir()
+    (out_dir / "notes.txt").write_text("mine")
+    argv = ["--checkpoint", data / "tiny.pt", "--data", data / "synth", "--max-pairs", 1, "--geodesic", "none",
+            "-o", out_dir]
+    code, _, err = _run(capsys, *argv)
+    assert code == 2 and "--overwrite" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in out_dir.iterdir()) == ["notes.txt"]
+    code, _, err = _run(capsys, *argv, "--overwrite")
+    assert code == 0, err
+    assert (out_dir / "notes.txt").read_text() == "mine" and (out_dir / "metrics.json").is_file()
+
+
 def test_intra_and_inter_pairs_follow_subjects(data, capsys):
     for kind, same in (("intra", True), ("inter", False)):
         out_dir = data / f"out_{kind}"

@@ -27,7 +27,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--adapt", type=int, default=0, metavar="N",
                    help="also evaluate the model fine-tuned on each pair for N steps (as ud2e match --adapt; 0: off)")
     p.add_argument("--adapt-lr", type=float, default=1e-3, help="learning rate of --adapt")
-    p.add_argument("-o", "--out", required=True, help="output folder: metrics.json, metrics.md, pck.png")
+    p.add_argument("-o", "--out", required=True,
+                   help="output folder: metrics.json, metrics.md, pck.png (it must not exist or be empty)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a folder that already holds files (an earlier evaluation): only those three "
+                        "files are replaced, nothing else is touched")
     add_threads_argument(p)
     add_device_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -55,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as err:
         message = str(err).replace("max_pairs", "--max-pairs").replace("max_targets", "--max-targets")
         raise UsageError(message.replace("adapt_steps", "--adapt").replace("adapt_lr", "--adapt-lr")) from None
-    check_output_folder(args.out, overwrite=True, option="-o")  # before the work; only its own files are replaced
+    check_output_folder(args.out, overwrite=args.overwrite, option="-o")  # before the work
     dataset = open_dataset(args.data)
     report = evaluate_checkpoint(str(checkpoint), dataset, options, device=pick_device(args.device),
                                  progress=not args.quiet)

@@ -12,8 +12,10 @@ from ud2e.cli.common import UsageError, add_device_argument, add_threads_argumen
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Options every latent-space command takes: output folder, checkpoint, seed, device, threads."""
-    p.add_argument("-o", "--out", required=True,
-                   help="output folder (created; only this command's own files in it are replaced)")
+    p.add_argument("-o", "--out", required=True, help="output folder (created; it must not exist or be empty)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="write into a folder that already holds files (an earlier result): only the files this "
+                        "command writes are replaced, nothing else is touched")
     p.add_argument("--checkpoint", default=None, help="trained checkpoint (default: the bundled model)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchy of every shape")
     add_device_argument(p)
@@ -21,11 +23,12 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def check_out(args: argparse.Namespace) -> Path:
-    """The output folder, checked before any work (a file in the way, no permission, read-only)."""
+    """The output folder, checked before any work (a file in the way, files already there without
+    --overwrite, no permission, read-only)."""
     from ud2e.outputs import check_output_folder
 
     out = Path(args.out)
-    check_output_folder(out, overwrite=True, option="-o")
+    check_output_folder(out, overwrite=args.overwrite, option="-o")
     return out
 
 
