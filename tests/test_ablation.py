@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
 
-from ud2e.ablation import VARIANTS, ablation_table, variant_config
+from ud2e.ablation import COLUMNS, VARIANTS, ablation_table, variant_config
 from ud2e.checkpoint import load_checkpoint
 from ud2e.cli import main
 from ud2e.config import PRESETS, config_to_dict
@@ -22,7 +23,10 @@ TINY_JSON = {
 
 
 def test_each_variant_changes_exactly_one_switch():
-    base = PRESETS["cpu"]
+    with_lookup = PRESETS["cpu"]
+    assert with_lookup.model.lookup
+    base = variant_config(with_lookup, "full")  # Table 1 ablates the paper's network: no lookup stage in any row
+    assert base == with_lookup.replace(model=dataclasses.replace(with_lookup.model, lookup=False))
     assert variant_config(base, "full") == base
     expected = {
         "ge": ("model", "variant", "ge"),
@@ -86,9 +90,17 @@ def test_ablation_trains_resumes_and_reuses(data, capsys):
     rows = [line for line in table.splitlines() if line.startswith("| ") and not line.startswith("| Method")]
     assert [r.split("|")[1].strip() for r in rows] == ["identity", "Ours-GE", "Ours-w/oTP", "Ours-w/oMMD",
                                                        "Ours-3D", "Ours"]
-    for row in rows:
-        cells = [c.strip() for c in row.strip("|").split("|")[1:]]
-        assert len(cells) == 4 and all(float(c) > 0 for c in cells)
+    # Each row is its own run's evaluation, as written in OUT/<key>/eval/metrics.json; the identity row is the
+    # baseline, which every variant's evaluation computed alike (same shapes, same pairs).
+    reports = {key: json.loads((data / "abl" / key / "eval" / "metrics.json").read_text()) for key, _ in VARIANTS}
+    identity = reports["full"]["means"]["identity"]
+    assert all(report["means"]["identity"] == identity for report in reports.values())
+    expected = [identity] + [reports[key]["means"]["model"] for key, _ in VARIANTS]
+    for row, means in zip(rows, expected):
+        cells = [c.strip() for c in row.split("|")[2:-1]]
+        assert cells == [f"{means[c]:.2f}" for c in COLUMNS], row
+        # Chamfer pairs every point with its nearest, R_Gt with a given one (all vertices: one topology).
+        assert 0 < means["R_Ch"] <= means["R_Gt"] and means["C_Pr"] > 0
 
     stamps = {key: (data / "abl" / key / "checkpoint.pt").stat().st_mtime_ns for key, _ in VARIANTS}
     code, out2, err = _ablate(capsys, data, "--steps", 3)  # finished: nothing trains, nothing re-evaluates

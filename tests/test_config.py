@@ -39,7 +39,7 @@ def test_presets_are_frozen_and_named(name):
         config.train.steps = 1  # type: ignore[misc]
 
 
-@pytest.mark.parametrize("name, expected, tolerance", [("paper", 3.26e6, 0.05), ("cpu", 0.34e6, 0.05)])
+@pytest.mark.parametrize("name, expected, tolerance", [("paper", 3.26e6, 0.05), ("cpu", 0.436e6, 0.05)])
 def test_preset_parameter_counts(name, expected, tolerance):
     count = count_parameters(UD2ENet(PRESETS[name].model))
     print(f"{name} preset: {count:,} parameters")

@@ -2,7 +2,8 @@
 
 Variants are switches on one `RunConfig` (no code copies): Ours-GE (`ModelConfig.variant="ge"`), Ours-w/oTP
 (`GeometryConfig.assignment="knn"`), Ours-w/oMMD (`LossWeights.mmd=0`), Ours-3D (`ModelConfig.canonical_dim=3`)
-and Ours (the base config). Every variant trains in `OUT/<key>` with the same steps, seed and data; a run whose
+and Ours (the base config). Table 1 ablates the paper's network, so the lookup stage (beyond the paper, and
+reading the EI-AE's canonical shape that Ours-GE lacks) is off in every row, Ours included. Every variant trains in `OUT/<key>` with the same steps, seed and data; a run whose
 checkpoint is at the final step is reused and a partial one resumed, so the whole ablation is resumable. Its
 evaluation (`OUT/<key>/eval/metrics.json`) is reused while the checkpoint step and options are unchanged.
 
@@ -42,9 +43,10 @@ def variant_config(base: RunConfig, key: str) -> RunConfig:
         key: "full", "ge", "wo_tp", "wo_mmd" or "3d".
 
     Returns:
-        A new RunConfig (the base itself for "full").
+        A new RunConfig: the base without the lookup stage, and for any key but "full" one switch changed.
     """
     replace = dataclasses.replace
+    base = base.replace(model=replace(base.model, lookup=False))
     if key == "full":
         return base
     if key == "ge":

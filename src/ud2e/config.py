@@ -2,7 +2,8 @@
 
 Every run writes its `RunConfig` as JSON beside its checkpoints (`RUN_DIR/config.json`, and inside
 `checkpoint.pt`); `load_config` reads a preset name or such a file back, a partial file overriding a preset.
-Presets: `paper` (the paper's sizes, 3.27M parameters) and `cpu` (0.34M, sized to learn on 2 cores).
+Presets: `paper` (the paper's sizes, 3.27M parameters) and `cpu` (0.34M for the paper's layers, sized to learn on 2
+cores, plus the lookup stage beyond the paper: 0.44M in all).
 Values are checked on construction, so a wrong option fails when the file is read, not hours into a run.
 
 Shapes: none (plain values).
@@ -73,7 +74,15 @@ class LossWeights:
     """Weights of the objective (section 3.5 and 4.2 of the paper), and of the terms beyond it.
 
     Attributes:
-        chamfer, cycle, edge, laplacian, arap, mmd: the paper's weights; mmd_beta its MMD bound.
+        chamfer, cycle, edge, laplacian, arap, mmd: the paper's weights; mmd_beta its MMD bound. The 0.005
+            of edge and laplacian belong to 3D-CODED's forms (ud2e.losses.edge, .laplacian), kept as the paper
+            gives them. Measured at that weight on a real body: at 10% stretch the edge term's gradient per
+            vertex is 2x Chamfer's (6.7e-5 against 3.2e-5; 4.2e-9 in the squared-metre form), and with 5 mm of
+            noise the Laplacian's is 0.2x (2.1e-6 against 9.3e-6). The learning probe
+            (benchmarks/learning_probe.py, 3000 steps, C_De train / held-out poses, identity 19.5 / 14.6 cm)
+            gave 16.2 / 16.0 with the squared forms and the old MMD, and 15.4 / 16.1 with these forms, the
+            median-unit MMD and the aligned EI-AE (issue 15 records 15.8 / 16.4 for the squared forms x1000
+            with MMD off); wider sweeps of these weights were not run.
         orthogonality, commutativity, bijectivity: the label-free functional-map terms on the map the
             deformation induces (ud2e.losses.functional_map); 0 (the default) is the paper's objective.
         fmap_temperature: the soft map's temperature in units of the typical sample spacing
@@ -265,6 +274,9 @@ PRESETS: dict[str, RunConfig] = {
             decoder_channels=64,
             head_hidden=64,
             aligned_ei_ae=True,
+            # Measured on synth6k (the same 16 held-out pairs, identity 35.8 cm): validation C_De 27.5 cm
+            # after 2000 steps with the lookup stage against 34.3 without (34.3 still at 3000).
+            lookup=True,
         ),
         # About an hour on 2 cores. The paper drops the cycle term once it stops decreasing, after 10% of
         # 4.6M pairs. 12k pairs are 0.3% of that budget, and measured here Chamfer alone then undoes the
@@ -272,7 +284,7 @@ PRESETS: dict[str, RunConfig] = {
         # preset keeps the cycle term for the whole run (cycle_min_steps = steps).
         train=TrainConfig(
             steps=12000, cycle_min_steps=12000, cycle_max_fraction=1.0, cycle_patience=6,
-            val_every=500, val_pairs=12, checkpoint_every=250,
+            val_every=500, val_pairs=12, checkpoint_every=250, self_pairs=0.05,
         ),
     ),
 }

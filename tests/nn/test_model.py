@@ -66,7 +66,9 @@ def test_output_shapes(config):
 
 def test_parameter_counts():
     assert abs(count_parameters(UD2ENet(PAPER)) - 3.26e6) / 3.26e6 < 0.01
-    assert 0.3e6 < count_parameters(UD2ENet(CPU)) < 0.4e6
+    paper_layers = UD2ENet(dataclasses.replace(CPU, lookup=False))
+    assert 0.3e6 < count_parameters(paper_layers) < 0.4e6
+    assert CPU.lookup and 0.4e6 < count_parameters(UD2ENet(CPU)) < 0.45e6  # the lookup stage: about 0.1M
     frozen = UD2ENet(TINY)
     frozen.decoder.requires_grad_(False)
     assert count_parameters(frozen) == count_parameters(UD2ENet(TINY)) - count_parameters(UD2ENet(TINY).decoder)
