@@ -88,19 +88,22 @@ def nricp(points: np.ndarray, src: trimesh.Trimesh, tgt: trimesh.Trimesh) -> np.
 
 
 def baselines(
-    src: trimesh.Trimesh, tgt: trimesh.Trimesh, *, with_nricp: bool = True
+    src: trimesh.Trimesh, tgt: trimesh.Trimesh, *, with_nricp: bool = True, with_icp: bool = True
 ) -> dict[str, tuple[np.ndarray, float]]:
-    """Every baseline's map (source vertex -> target vertex) and its seconds on one pair, nearest search included."""
+    """Every baseline's map (source vertex -> target vertex) and its seconds on one pair, nearest search included;
+    `with_icp=False` leaves out the rows that start with a rigid ICP."""
     clock = time.perf_counter()
     start = centred(src, tgt)
     out = {"identity + nearest": (_nearest(start, tgt.vertices), time.perf_counter() - clock)}
-    clock = time.perf_counter()
-    aligned = rigid_icp(start, tgt)
-    icp_s = time.perf_counter() - clock
-    out["rigid ICP + nearest"] = (_nearest(aligned, tgt.vertices), time.perf_counter() - clock)
+    runs = [("trimesh nricp_sumner + nearest", start, 0.0)]
+    if with_icp:
+        clock = time.perf_counter()
+        aligned = rigid_icp(start, tgt)
+        icp_s = time.perf_counter() - clock
+        out["rigid ICP + nearest"] = (_nearest(aligned, tgt.vertices), time.perf_counter() - clock)
+        runs.append(("rigid ICP + nricp_sumner + nearest", aligned, icp_s))
     if with_nricp:
-        for name, points, before in (("trimesh nricp_sumner + nearest", start, 0.0),
-                                     ("rigid ICP + nricp_sumner + nearest", aligned, icp_s)):
+        for name, points, before in runs:
             clock = time.perf_counter()
             match = _nearest(nricp(points, src, tgt), tgt.vertices)
             out[name] = (match, before + time.perf_counter() - clock)
@@ -128,7 +131,9 @@ def main() -> None:
     parser.add_argument("--refine", type=int, default=100)
     parser.add_argument("--adapt", type=int, default=300, help="steps of the --adapt row (0: leave it out)")
     parser.add_argument("--baselines-only", action="store_true", help="leave out every ud2e row")
-    parser.add_argument("--skip-nricp", action="store_true")
+    parser.add_argument("--skip-nricp", action="store_true", help="leave out the nricp_sumner rows")
+    parser.add_argument("--skip-icp", action="store_true",
+                        help="leave out the rows that start with a rigid ICP (about 20 s a pair)")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
     args = parser.parse_args()
@@ -154,7 +159,7 @@ def main() -> None:
         tgt = trimesh.Trimesh(b.verts.astype(np.float64), b.faces, process=False)
         truth = np.arange(len(a.verts))
         rows = np.random.default_rng([args.seed, i, j]).choice(len(truth), size=args.geodesic_rows, replace=False)
-        predictions = baselines(src, tgt, with_nricp=not args.skip_nricp)
+        predictions = baselines(src, tgt, with_nricp=not args.skip_nricp, with_icp=not args.skip_icp)
         for name, options in (variants or {}).items():
             t0 = time.perf_counter()
             result = matcher.match(data.path(i), data.path(j), options)

@@ -7,7 +7,7 @@ from scipy.spatial.distance import pdist
 
 pytest.importorskip("rtree", reason="trimesh's ICP onto a mesh needs rtree (pip install -e '.[bench]')")
 
-from benchmarks.faust_matching import check_rigid, nricp, rigid_icp  # noqa: E402
+from benchmarks.faust_matching import baselines, check_rigid, nricp, rigid_icp  # noqa: E402
 
 
 def capsule() -> trimesh.Trimesh:
@@ -44,3 +44,17 @@ def test_nricp_registers_without_changing_its_inputs():
     np.testing.assert_array_equal(source.vertices, before_points)
     gap = lambda v: target.nearest.on_surface(v)[1].mean()  # noqa: E731
     assert gap(deformed) < 0.5 * gap(before_points)
+
+
+@pytest.mark.parametrize("with_icp, with_nricp", [(True, True), (False, True), (True, False), (False, False)])
+def test_baseline_rows_follow_the_switches(with_icp, with_nricp):
+    source, target = capsule(), capsule()
+    rows = baselines(source, target, with_icp=with_icp, with_nricp=with_nricp)
+    expected = {"identity + nearest"}
+    expected |= {"rigid ICP + nearest"} if with_icp else set()
+    expected |= {"trimesh nricp_sumner + nearest"} if with_nricp else set()
+    expected |= {"rigid ICP + nricp_sumner + nearest"} if with_icp and with_nricp else set()
+    assert set(rows) == expected
+    n = len(source.vertices)
+    assert all(match.shape == (n,) and seconds >= 0 for match, seconds in rows.values())
+    assert (rows["identity + nearest"][0] == np.arange(n)).all()  # a copy centred on itself maps onto itself
