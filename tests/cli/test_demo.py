@@ -19,7 +19,7 @@ from ud2e.match import default_checkpoint
 from ud2e.mesh.io import load_mesh
 
 ASSETS = Path(str(importlib.resources.files("ud2e") / "assets"))
-# "C_De 18.9 cm, C_Pr 18.2 cm (source only centred on the target: C_De 33.9 cm, C_Pr 21.5 cm)"
+# "C_De 15.2 cm, C_Pr 14.2 cm (source only centred on the target: C_De 33.9 cm, C_Pr 21.5 cm)"
 ERRORS = re.compile(r"C_De ([\d.]+) cm, C_Pr ([\d.]+) cm \(source only centred on the target: "
                     r"C_De ([\d.]+) cm, C_Pr ([\d.]+) cm\)")
 
@@ -55,7 +55,7 @@ def test_demo_writes_a_match_and_reports_its_error(tmp_path, capsys):
                                  abs=0.051)
     centred = source.verts - source.verts.mean(axis=0) + target.verts.mean(axis=0)
     assert identity_de == pytest.approx(100 * np.linalg.norm(centred - target.verts[truth], axis=1).mean(), abs=0.051)
-    # The bundled model must do clearly better than doing nothing (README: 33.9 -> 18.9 cm).
+    # The bundled model must do clearly better than doing nothing (README: 33.9 -> 15.2 cm).
     assert c_de < 0.6 * identity_de and c_pr < identity_pr
     # A second run into its own earlier result is refused (nothing is lost) unless --overwrite.
     assert main(["demo", "--out", str(out)]) == 2
