@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from ud2e.config import GeometryConfig, ModelConfig, RunConfig, TrainConfig
@@ -81,3 +82,16 @@ def match_config(decimate_to: int = 300) -> RunConfig:
     model = ModelConfig(channels=(8, 8, 8, 8), global_dim=16, canonical_dim=4, intrinsic_hidden=16,
                         extrinsic_hidden=(16, 16), decoder_channels=8, head_hidden=8)
     return RunConfig(name="tiny", model=model, geometry=GeometryConfig(decimate_to=decimate_to))
+
+
+@torch.no_grad()
+def deformed_source(model, src, tgt) -> np.ndarray:
+    """The full-resolution source of a pair of `PreparedShape`s deformed onto the target by `model` (one
+    direction), or only centred on the target when `model` is None (the identity baseline)."""
+    from ud2e.inference import deform_full_resolution, full_resolution_source_anchors
+
+    if model is None:
+        return src.verts - src.center + tgt.center
+    out = model(src.prepared.inputs, tgt.prepared.inputs, both_directions=False)
+    anchors = full_resolution_source_anchors(src)
+    return deform_full_resolution(src, tgt.center, out.transforms_st, anchors).numpy().astype(np.float64)

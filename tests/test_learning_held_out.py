@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from tests.synthetic_pairs import ShapeList, body_shapes, tiny_config
+from tests.synthetic_pairs import ShapeList, body_shapes, deformed_source, tiny_config
 from ud2e.checkpoint import load_checkpoint
 from ud2e.config import ModelConfig
-from ud2e.inference import deform_full_resolution, full_resolution_source_anchors, prepare_shape
+from ud2e.inference import prepare_shape
 from ud2e.metrics import deformation_error
 from ud2e.nn.model import UD2ENet
 from ud2e.train import train
@@ -58,12 +58,7 @@ def held_out_c_de(model: UD2ENet | None, shapes) -> float:
         if max(i, j) < TRAINED:
             continue  # a training pair
         src, tgt = prepared[i], prepared[j]
-        if model is None:
-            deformed = src.verts - src.center + tgt.center
-        else:
-            out = model(src.prepared.inputs, tgt.prepared.inputs, both_directions=False)
-            anchors = full_resolution_source_anchors(src)
-            deformed = deform_full_resolution(src, tgt.center, out.transforms_st, anchors).numpy().astype(np.float64)
+        deformed = deformed_source(model, src, tgt)
         every = np.arange(len(src.verts))  # one topology: vertex k of every body is the same body point
         errors.append(deformation_error(deformed, tgt.verts, every, every))
     return float(np.mean(errors))
