@@ -1,0 +1,181 @@
+"""Spectral refinement of a vertex map between two shapes: functional maps and ZoomOut (Melzi et al. 2019).
+
+A pointwise map from the target to the source (for every target vertex, a source vertex) induces a
+functional map C (k x k) that takes a function's coefficients in the source's Laplace-Beltrami basis to its
+coefficients in the target's: C = pinv(Phi_t) Pi Phi_s. ZoomOut alternates between that conversion and its
+inverse (every target vertex goes to the source vertex whose spectral embedding Phi_s C^T is nearest to its
+own Phi_t) while k grows, which turns a coarse map into a precise one. The map is blind to intrinsic
+symmetries (left and right): it converges to whichever one the seed map is nearest to, so the seed comes from
+the network, which knows left from right.
+
+The iterations run on farthest-point samples of both shapes (fast and, measured on FAUST_r pairs, as accurate
+as the full meshes); the final map is read at full resolution, both ways, from the last functional map.
+
+Shapes: source (V, 3), target (W, 3), seed (W,), samples (S,), fmap (k, k).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from jaxtyping import Float, Int
+from scipy.spatial import cKDTree
+
+from ud2e.mesh.spectral import laplace_beltrami_basis, farthest_point_samples
+
+__all__ = ["SpectralMap", "functional_map", "nearest_rows", "refine_map_spectrally", "refine_map_through_decimation",
+           "zoomout"]
+
+
+class SpectralMap(NamedTuple):
+    """A refined map between two shapes.
+
+    Attributes:
+        source_to_target: (V,) for every source vertex, its target vertex.
+        target_to_source: (W,) for every target vertex, its source vertex.
+        fmap: (k, k) the final functional map (source coefficients -> target coefficients).
+        seconds: {"basis": ..., "zoomout": ..., "full_resolution": ...} wall time of each part.
+    """
+
+    source_to_target: np.ndarray
+    target_to_source: np.ndarray
+    fmap: np.ndarray
+    seconds: dict
+
+
+def nearest_rows(queries: Float[np.ndarray, "Q D"], points: Float[np.ndarray, "P E"],
+                 chunk: int = 2048) -> Int[np.ndarray, " Q"]:
+    """For every row of `queries`, the index of the nearest row of `points` (Euclidean, brute force).
+
+    k-d trees are slow in the 30-150 dimensions of spectral embeddings; a chunked matrix product is not.
+    """
+    q = torch.as_tensor(np.ascontiguousarray(queries), dtype=torch.float32)
+    p = torch.as_tensor(np.ascontiguousarray(points), dtype=torch.float32)
+    if q.ndim != 2 or p.ndim != 2 or q.shape[1] != p.shape[1] or len(p) == 0:
+        raise ValueError(f"queries (Q, D) and points (P, D) must share D, got {tuple(q.shape)}, {tuple(p.shape)}")
+    sq = (p * p).sum(dim=1)
+    # |q - p|^2 = |q|^2 - 2 q.p + |p|^2; |q|^2 does not change the argmin.
+    out = [torch.argmin(sq[None] - 2.0 * q[i:i + chunk] @ p.T, dim=1) for i in range(0, len(q), chunk)]
+    return torch.cat(out).numpy().astype(np.int64) if out else np.zeros(0, dtype=np.int64)
+
+
+def functional_map(phi_source: Float[np.ndarray, "V k"], phi_target: Float[np.ndarray, "W k"],
+                   target_to_source: Int[np.ndarray, " W"]) -> Float[np.ndarray, "k k"]:
+    """The functional map a pointwise map induces: C = pinv(Phi_t) Phi_s[target_to_source] (least squares)."""
+    return np.linalg.lstsq(phi_target, phi_source[target_to_source], rcond=None)[0]
+
+
+def zoomout(phi_source: Float[np.ndarray, "V K"], phi_target: Float[np.ndarray, "W L"],
+            target_to_source: Int[np.ndarray, " W"], k_start: int = 4, step: int = 1
+            ) -> tuple[Float[np.ndarray, "K K"], Int[np.ndarray, " W"]]:
+    """ZoomOut from `k_start` eigenfunctions up to all K of the bases, `step` at a time.
+
+    Args:
+        phi_source: (V, K) source eigenfunctions (rows: the points the map is between).
+        phi_target: (W, K) target eigenfunctions.
+        target_to_source: (W,) the seed map, indices into the source rows.
+        k_start: size of the first functional map.
+        step: how many eigenfunctions each iteration adds.
+
+    Returns:
+        (fmap (K, K), target_to_source (W,)): the last functional map and the map read from it.
+    """
+    total = phi_source.shape[1]
+    if phi_target.shape[1] != total:
+        raise ValueError(f"the bases differ in size: {phi_source.shape[1]} and {phi_target.shape[1]}")
+    if not 1 <= k_start <= total or step < 1:
+        raise ValueError(f"need 1 <= k_start <= {total} and step >= 1, got k_start={k_start}, step={step}")
+    sizes = list(range(k_start, total, step)) + [total]
+    t2s = np.asarray(target_to_source, dtype=np.int64)
+    for k in sizes:
+        fmap = functional_map(phi_source[:, :k], phi_target[:, :k], t2s)
+        t2s = nearest_rows(phi_target[:, :k], phi_source[:, :k] @ fmap.T)
+    return fmap, t2s
+
+
+def refine_map_spectrally(
+    source_verts: Float[np.ndarray, "V 3"], source_faces: Int[np.ndarray, "F 3"],
+    target_verts: Float[np.ndarray, "W 3"], target_faces: Int[np.ndarray, "G 3"],
+    seed_target_to_source: Int[np.ndarray, " W"], *, k: int = 100, samples: int = 1500, step: int = 1,
+) -> SpectralMap:
+    """Refine a seed map by ZoomOut on Laplace-Beltrami bases of both shapes.
+
+    Args:
+        source_verts, source_faces: the source mesh.
+        target_verts, target_faces: the target mesh; (0, 3) faces for a point cloud.
+        seed_target_to_source: (W,) the seed map (e.g. the network's: each target vertex's nearest vertex of
+            the deformed source).
+        k: eigenfunctions of the final functional map (capped below each shape's vertex count).
+        samples: farthest-point samples per shape on which ZoomOut iterates.
+        step: eigenfunctions added per ZoomOut iteration. Measured on 12 FAUST_r pairs from the bundled
+            network's seed (geodesic x100, mean / median): step 4 6.18 / 3.32, step 2 5.91 / 2.72, step 1
+            5.55 / 2.45, at twice the cost of step 2 (about 2.5 s against 1.3 s on one busy core).
+
+    Returns:
+        SpectralMap, both directions at full resolution.
+    """
+    seed = np.asarray(seed_target_to_source, dtype=np.int64)
+    if seed.shape != (len(target_verts),) or (len(seed) and (seed.min() < 0 or seed.max() >= len(source_verts))):
+        raise ValueError(f"the seed map must give each of the {len(target_verts)} target vertices a source "
+                         f"vertex in [0, {len(source_verts)}), got shape {seed.shape}")
+    k = int(min(k, len(source_verts) - 1, len(target_verts) - 1))
+    if k < 2:
+        raise ValueError(f"spectral refinement needs shapes of at least 3 vertices, got {len(source_verts)} "
+                         f"and {len(target_verts)}")
+    clock = time.perf_counter()
+    phi_s = laplace_beltrami_basis(source_verts, source_faces, k).evecs.astype(np.float64)
+    phi_t = laplace_beltrami_basis(target_verts, target_faces, k).evecs.astype(np.float64)
+    seconds = {"basis": time.perf_counter() - clock}
+
+    clock = time.perf_counter()
+    src_samples = farthest_point_samples(source_verts, samples)
+    tgt_samples = farthest_point_samples(target_verts, samples)
+    # The seed on the samples: each target sample's source vertex, moved to the nearest source sample.
+    seed_on_samples = cKDTree(source_verts[src_samples]).query(source_verts[seed[tgt_samples]])[1]
+    fmap, _ = zoomout(phi_s[src_samples], phi_t[tgt_samples], seed_on_samples, k_start=min(4, k),
+                      step=step)
+    seconds["zoomout"] = time.perf_counter() - clock
+
+    clock = time.perf_counter()
+    mapped_source = phi_s @ fmap.T  # source vertices embedded in the target's basis
+    s2t = nearest_rows(mapped_source, phi_t)
+    t2s = nearest_rows(phi_t, mapped_source)
+    seconds["full_resolution"] = time.perf_counter() - clock
+    return SpectralMap(s2t, t2s, fmap.astype(np.float32), seconds)
+
+
+def refine_map_through_decimation(
+    source_verts: Float[np.ndarray, "V 3"], source_coarse: tuple, target_verts: Float[np.ndarray, "W 3"],
+    target_coarse: tuple, seed_target_to_source: Int[np.ndarray, " W"], *, k: int = 100, samples: int = 1500,
+    step: int = 1,
+) -> SpectralMap:
+    """`refine_map_spectrally` on decimated copies of two large shapes, carried back to full resolution.
+
+    For meshes too large for full-resolution eigenbases and brute-force nearest rows (the cost grows with
+    V x W): the map is refined between the decimated meshes, and every full-resolution vertex then takes the
+    map of the decimated vertex it collapsed into, landing on the full-resolution vertex nearest to the
+    decimated vertex it is mapped to (so the map is only as fine as the decimation).
+
+    Args:
+        source_verts, target_verts: full-resolution positions, in the same frames as the decimated ones.
+        source_coarse, target_coarse: `(verts, faces, vertex_map)` of each decimation (`ud2e.mesh.decimate.
+            Decimation`): vertex_map gives every full-resolution vertex its decimated vertex.
+        seed_target_to_source: (W,) the full-resolution seed map.
+        k, samples, step: as in `refine_map_spectrally`.
+
+    Returns:
+        SpectralMap at full resolution (its fmap and seconds are the decimated refinement's).
+    """
+    src_c, src_faces_c, src_map = source_coarse
+    tgt_c, tgt_faces_c, tgt_map = target_coarse
+    # Each decimated vertex is represented by the full-resolution vertex nearest to it.
+    src_rep = cKDTree(source_verts).query(src_c)[1]
+    tgt_rep = cKDTree(target_verts).query(tgt_c)[1]
+    seed = np.asarray(src_map)[np.asarray(seed_target_to_source)[tgt_rep]]
+    coarse = refine_map_spectrally(src_c, src_faces_c, tgt_c, tgt_faces_c, seed, k=k, samples=samples, step=step)
+    s2t = tgt_rep[coarse.source_to_target[np.asarray(src_map)]]
+    t2s = src_rep[coarse.target_to_source[np.asarray(tgt_map)]]
+    return SpectralMap(s2t.astype(np.int64), t2s.astype(np.int64), coarse.fmap, coarse.seconds)

@@ -1,0 +1,109 @@
+"""Tests of ud2e.mesh.zoomout: nearest rows against a k-d tree, functional maps of known maps, and ZoomOut
+recovering a permutation and a remeshing from a corrupted seed."""
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from ud2e.mesh.spectral import laplace_beltrami_basis
+from ud2e.mesh.zoomout import (functional_map, nearest_rows, refine_map_spectrally, refine_map_through_decimation,
+                               zoomout)
+
+
+def bumpy_body(subdivisions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An ellipsoid with smooth bumps that break every symmetry (vertices, faces, unit directions)."""
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    dirs = np.asarray(sphere.vertices)
+    bumps = 0.25 * np.exp(-8 * np.square(dirs - [0.6, 0.7, 0.4]).sum(1)) \
+        + 0.15 * np.exp(-10 * np.square(dirs - [-0.8, 0.1, 0.5]).sum(1)) \
+        + 0.1 * np.exp(-12 * np.square(dirs - [0.1, -0.9, -0.3]).sum(1))
+    verts = dirs * (1.0 + bumps)[:, None] * [1.0, 1.6, 0.7]
+    return verts, np.asarray(sphere.faces), dirs
+
+
+def corrupted(truth: np.ndarray, verts: np.ndarray, neighbours: int, seed: int = 0) -> np.ndarray:
+    """Each entry of a map replaced by one of its `neighbours` nearest vertices at random (a noisy seed)."""
+    rng = np.random.default_rng(seed)
+    _, near = cKDTree(verts).query(verts[truth], k=neighbours)
+    return near[np.arange(len(truth)), rng.integers(0, neighbours, len(truth))]
+
+
+def test_nearest_rows_agree_with_a_kd_tree():
+    rng = np.random.default_rng(0)
+    points, queries = rng.normal(size=(500, 40)), rng.normal(size=(300, 40))
+    np.testing.assert_array_equal(nearest_rows(queries, points, chunk=64), cKDTree(points).query(queries)[1])
+    with pytest.raises(ValueError, match="share D"):
+        nearest_rows(queries, points[:, :10])
+
+
+def test_the_identity_map_induces_the_identity_functional_map():
+    verts, faces, _ = bumpy_body(3)
+    phi = laplace_beltrami_basis(verts, faces, 20).evecs.astype(np.float64)
+    np.testing.assert_allclose(functional_map(phi, phi, np.arange(len(verts))), np.eye(20), atol=1e-6)
+
+
+def test_zoomout_recovers_a_permutation_from_a_noisy_seed():
+    verts, faces, _ = bumpy_body(3)  # 642 vertices
+    perm = np.random.default_rng(1).permutation(len(verts))
+    target_verts = verts[perm]  # target vertex j is source vertex perm[j]
+    target_faces = np.argsort(perm)[faces]
+    seed = corrupted(perm, verts, neighbours=6)
+    assert (seed == perm).mean() < 0.3
+    refined = refine_map_spectrally(verts, faces, target_verts, target_faces, seed, k=40, samples=642)
+    assert (refined.target_to_source == perm).mean() > 0.95
+    assert (refined.source_to_target[perm] == np.arange(len(verts))).mean() > 0.95
+    assert set(refined.seconds) == {"basis", "zoomout", "full_resolution"}
+
+
+def test_zoomout_maps_a_remeshed_copy_closer_than_its_seed():
+    src_verts, src_faces, src_dirs = bumpy_body(4)  # 2562 vertices
+    tgt_verts, tgt_faces, tgt_dirs = bumpy_body(3)  # 642 vertices, other connectivity
+    truth = cKDTree(src_dirs).query(tgt_dirs)[1]  # same point of the body: the same direction
+    seed = corrupted(truth, src_verts, neighbours=150)
+    edge = np.linalg.norm(src_verts[src_faces[:, 0]] - src_verts[src_faces[:, 1]], axis=1).mean()
+
+    def error(t2s):  # mean distance on the source, in mean source edge lengths
+        return np.linalg.norm(src_verts[t2s] - src_verts[truth], axis=1).mean() / edge
+
+    refined = refine_map_spectrally(src_verts, src_faces, tgt_verts, tgt_faces, seed, k=60, samples=800)
+    assert error(seed) > 3.0
+    assert error(refined.target_to_source) < 1.0
+    s2t_truth = cKDTree(tgt_dirs).query(src_dirs)[1]
+    assert np.linalg.norm(tgt_verts[refined.source_to_target] - tgt_verts[s2t_truth], axis=1).mean() < 2 * edge
+
+
+def test_zoomout_checks_its_arguments():
+    phi = np.eye(10)
+    with pytest.raises(ValueError, match="differ in size"):
+        zoomout(phi, phi[:, :5], np.arange(10))
+    with pytest.raises(ValueError, match="k_start"):
+        zoomout(phi, phi, np.arange(10), k_start=20)
+    verts, faces, _ = bumpy_body(2)
+    with pytest.raises(ValueError, match="seed map"):
+        refine_map_spectrally(verts, faces, verts, faces, np.arange(len(verts)) + 1, k=10)
+
+
+def test_large_shapes_are_refined_between_their_decimations():
+    """A permuted copy of a 2562-vertex body through 600-vertex decimations: the map is as fine as the
+    decimation, far better than its noisy seed."""
+    from ud2e.mesh.decimate import decimate_mesh
+
+    verts, faces, _ = bumpy_body(4)
+    perm = np.random.default_rng(2).permutation(len(verts))
+    target_verts, target_faces = verts[perm], np.argsort(perm)[faces]
+    coarse_s = decimate_mesh(verts, faces, target_verts=600)
+    coarse_t = decimate_mesh(target_verts, target_faces, target_verts=600)
+    seed = corrupted(perm, verts, neighbours=150)
+    refined = refine_map_through_decimation(verts, tuple(coarse_s), target_verts, tuple(coarse_t), seed, k=40,
+                                            samples=600)
+    coarse_edge = np.linalg.norm(coarse_s.verts[coarse_s.faces[:, 0]] - coarse_s.verts[coarse_s.faces[:, 1]],
+                                 axis=1).mean()
+
+    def error(t2s):
+        return np.linalg.norm(verts[t2s] - verts[perm], axis=1).mean()
+
+    assert error(seed) > 1.5 * coarse_edge
+    assert error(refined.target_to_source) < 0.7 * coarse_edge
+    assert np.linalg.norm(target_verts[refined.source_to_target] - verts, axis=1).mean() < 0.7 * coarse_edge
+    assert refined.source_to_target.shape == (len(verts),) and refined.target_to_source.shape == (len(verts),)
