@@ -9,7 +9,7 @@ import trimesh
 
 from ud2e.checkpoint import save_checkpoint
 from ud2e.config import ModelConfig, RunConfig
-from ud2e.match import MatchOptions, Matcher, default_checkpoint, human_scale
+from ud2e.match import MatchOptions, Matcher, _orientation_warnings, default_checkpoint, human_scale
 from ud2e.match_files import write_match_result
 from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.decimate import decimate_mesh
@@ -213,3 +213,38 @@ def test_a_deformation_worse_than_the_start_and_a_collapsed_map_are_warned_about
     partial = _map_warnings({"before": 1.0, "after": 2.0, "one_sided_before": 1.0, "one_sided_after": 0.1},
                             np.arange(100), target, True)
     assert partial == []  # with --partial the one-sided distance is what the match minimizes
+
+
+def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientation(matcher):
+    """Onto itself the identity seed stays the identity, both ways; a map that reverses the orientation (a
+    mirrored one) is warned about."""
+    capsule = trimesh.creation.capsule(height=1.2, radius=0.25, count=[10, 10])
+    verts = np.asarray(capsule.vertices)[:, [0, 2, 1]] * [1.0, 1.0, -1.0] * [1.0, 1.0, 0.7]
+    faces = np.asarray(capsule.faces)
+    same = matcher.match((verts, faces), (verts, faces), MatchOptions(spectral_k=16, spectral_samples=150))
+    every = np.arange(len(verts))
+    np.testing.assert_array_equal(same.correspondence, every)
+    np.testing.assert_array_equal(same.target_to_source, every)
+    assert same.report["spectral"]["orientation_score"] == pytest.approx(1.0)
+    assert not any("orientation" in w for w in same.report["warnings"])
+    assert _orientation_warnings({"orientation_score": 0.5}) == []
+    assert _orientation_warnings({"orientation_score": None}) == []
+    (line,) = _orientation_warnings({"orientation_score": -0.9})
+    assert "score -0.90" in line and "may be mirrored" in line
+    with pytest.raises(ValueError, match="spectral_k"):
+        MatchOptions(spectral_k=2)
+
+
+def test_spectral_refinement_of_large_inputs_runs_between_the_decimations(matcher, monkeypatch):
+    """Above the size limit the refinement maps decimated meshes; a shape onto itself then lands within the
+    decimation's spacing of every vertex itself."""
+    import ud2e.match
+
+    monkeypatch.setattr(ud2e.match, "SPECTRAL_FULL_RESOLUTION", 500)
+    sphere = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices, decimated to 300
+    verts, faces = np.asarray(sphere.vertices) * [0.3, 0.9, 0.2], np.asarray(sphere.faces)
+    result = matcher.match((verts, faces), (verts, faces), MatchOptions(spectral_k=16, spectral_samples=150))
+    assert result.report["spectral"]["resolution"].startswith("decimated")
+    edge = np.linalg.norm(verts[faces[:, 0]] - verts[faces[:, 1]], axis=1).mean()
+    assert np.linalg.norm(verts[result.correspondence] - verts, axis=1).mean() < 1.5 * edge
+    assert np.linalg.norm(verts[result.target_to_source] - verts, axis=1).mean() < 1.5 * edge

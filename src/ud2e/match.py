@@ -46,6 +46,8 @@ from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
 from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame
 from ud2e.mesh.io import Mesh
+from ud2e.mesh.map_orientation import orientation_score
+from ud2e.mesh.zoomout import SpectralMap, refine_map_spectrally, refine_map_through_decimation
 from ud2e.nn.model import UD2ENet
 from ud2e.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
 
@@ -81,6 +83,10 @@ class MatchOptions:
             the network's +Y (`ud2e.mesh.frame`).
         target_up_axis: the target's up axis; None: `up_axis`.
         units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
+        spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`, ZoomOut
+            seeded by the deformation's map; 0: off). The correspondence then comes from it, and the deformed
+            source stays the network's (the two no longer tell exactly the same story).
+        spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
     """
 
     template: Path | None = None
@@ -97,8 +103,13 @@ class MatchOptions:
     up_axis: str = "y"
     target_up_axis: str | None = None
     units: str = "auto"
+    spectral_k: int = 0
+    spectral_samples: int = 1500
 
     def __post_init__(self) -> None:
+        if self.spectral_k < 0 or (self.spectral_k and self.spectral_k < 4) or self.spectral_samples < 10:
+            raise ValueError(f"spectral_k must be 0 (off) or >= 4 and spectral_samples >= 10, got "
+                             f"{self.spectral_k} and {self.spectral_samples}")
         if self.partial and self.adapt_steps > 0:
             raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
                              "combined with --partial / partial=True")
@@ -115,8 +126,10 @@ class MatchResult:
         source: the validated source mesh (V vertices, in file order; STL corners merged).
         target: the validated target mesh or point cloud (W vertices).
         deformed: (V, 3) the source deformed onto the target, in the target's frame and units.
-        correspondence: (V,) nearest target vertex of every deformed source vertex.
+        correspondence: (V,) target vertex of every source vertex: the nearest one to its deformed position, or
+            the spectral refinement's (`MatchOptions.spectral_k`).
         report: what report.json holds.
+        refined_target_to_source: (W,) the spectral refinement's map the other way; None without it.
     """
 
     source: Mesh
@@ -124,10 +137,14 @@ class MatchResult:
     deformed: np.ndarray
     correspondence: np.ndarray
     report: dict
+    refined_target_to_source: np.ndarray | None = None
 
     @cached_property
     def target_to_source(self) -> np.ndarray:
-        """(W,) for every target vertex, the source vertex whose deformed position is nearest to it."""
+        """(W,) for every target vertex, a source vertex: the refinement's, or the one whose deformed position
+        is nearest to it."""
+        if self.refined_target_to_source is not None:
+            return self.refined_target_to_source
         return cKDTree(self.deformed).query(self.target.verts)[1].astype(np.int64)
 
     def to_source(self, values: np.ndarray) -> np.ndarray:
@@ -314,7 +331,8 @@ class Matcher:
             TypeError: an input of no accepted type.
         """
         options = MatchOptions() if options is None else options
-        timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation"), 0.0)
+        timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation",
+                                 "spectral"), 0.0)
         clock = time.perf_counter()
         src_in = load_input(source, "source", allow_point_cloud=False)
         tgt_in = load_input(target, "target", allow_point_cloud=True)
@@ -356,6 +374,14 @@ class Matcher:
                                   "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
         deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
         correspondence = cKDTree(tgt_mesh.verts).query(deformed)[1].astype(np.int64)
+        refined_t2s = None
+        if options.spectral_k > 0:
+            clock = time.perf_counter()
+            refined, report["spectral"] = _refine_spectrally(src_mesh, tgt_mesh, src, tgt, deformed, correspondence,
+                                                             options)
+            correspondence, refined_t2s = refined.source_to_target, refined.target_to_source
+            warnings += _orientation_warnings(report["spectral"])
+            timings["spectral"] += time.perf_counter() - clock
         centred = ((src_verts - src.center + tgt.center) / tgt_scale) @ tgt_rot
 
         for name, stage in stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
@@ -393,7 +419,52 @@ class Matcher:
             "timings_s": timings,
             "warnings": warnings,
         })
-        return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report)
+        return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report, refined_t2s)
+
+
+ORIENTATION_DOUBT = 0.3  # a refined map whose orientation score is below this may be mirrored or wrong
+SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
+
+
+def _refine_spectrally(src: Mesh, tgt: Mesh, src_prepared: PreparedShape, tgt_prepared: PreparedShape,
+                       deformed: np.ndarray, network_map: np.ndarray,
+                       options: MatchOptions) -> tuple[SpectralMap, dict]:
+    """ZoomOut seeded by the deformation's target -> source map (at full resolution, or between the decimated
+    meshes for inputs above SPECTRAL_FULL_RESOLUTION vertices); what the report says about it."""
+    seed = cKDTree(deformed).query(tgt.verts)[1].astype(np.int64)
+    full = max(len(src.verts), len(tgt.verts)) <= SPECTRAL_FULL_RESOLUTION
+    settings = {"k": options.spectral_k, "samples": options.spectral_samples}
+    try:
+        if full:
+            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed, **settings)
+        else:
+            s_dec, t_dec = src_prepared.decimation, tgt_prepared.decimation
+            refined = refine_map_through_decimation(
+                src_prepared.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt_prepared.verts,
+                (t_dec.verts, t_dec.faces, t_dec.vertex_map), seed, **settings)
+    except (ValueError, RuntimeError) as err:  # eigsh on a degenerate or disconnected shape
+        raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
+    info = {"k": int(refined.fmap.shape[0]), "samples": options.spectral_samples,
+            "resolution": "full" if full else "decimated meshes, carried to full resolution",
+            "seconds": {name: round(value, 4) for name, value in refined.seconds.items()},
+            "orientation_score": None, "network_orientation_score": None}
+    if len(tgt.faces):
+        info["orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
+                                                      refined.source_to_target)
+        info["network_orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
+                                                              network_map)
+    info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
+                                "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
+    return refined, info
+
+
+def _orientation_warnings(info: dict) -> list[str]:
+    score = info.get("orientation_score")
+    if score is None or score >= ORIENTATION_DOUBT:
+        return []
+    return [f"the spectral refinement's map reverses the surface's orientation in much of the shape (score "
+            f"{score:+.2f}, below {ORIENTATION_DOUBT}): it may be mirrored (left for right) or wrong; compare "
+            f"with --spectral 0"]
 
 
 def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:

@@ -19,7 +19,8 @@ REPORT_KEYS = {
     "format", "source", "target", "checkpoint", "vertices", "target_is_point_cloud", "units", "chamfer", "stages",
     "stage_chamfer", "options", "timings_s", "warnings",
 }
-STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "write", "picture"}
+STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "spectral", "write",
+                 "picture"}
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +105,24 @@ def test_refine_and_latent_stages_are_reported(data, tmp_path, capsys):
     assert report["options"]["refine_steps"] == 60 and not (out / "match.png").exists()
 
 
+def test_spectral_stage_maps_a_shape_onto_itself_and_is_reported(data, tmp_path, capsys):
+    """The untrained model is the identity, so the seed of a capsule onto itself is the identity map; ZoomOut
+    keeps it (C = I on one shared basis), both ways, and the map keeps the orientation."""
+    root, _, _ = data
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, root / "capsule.ply", root / "capsule.ply", "-o", out, "--checkpoint",
+                        root / "tiny.pt", "--spectral", "20", "--spectral-samples", "200", "--no-picture")
+    assert (code, err) == (0, [])
+    report = json.loads((out / "report.json").read_text())
+    every = np.arange(report["vertices"]["source"])
+    np.testing.assert_array_equal(np.loadtxt(out / "correspondence.txt", dtype=np.int64), every)
+    spectral = report["spectral"]
+    assert spectral["k"] == 20 and spectral["samples"] == 200
+    assert spectral["orientation_score"] == pytest.approx(1.0)
+    assert set(spectral["seconds"]) == {"basis", "zoomout", "full_resolution"}
+    assert report["timings_s"]["spectral"] > 0
+
+
 def test_adapt_stage_is_reported_before_the_others(data, tmp_path, capsys):
     root, _, _ = data
     out = tmp_path / "out"
@@ -181,6 +200,7 @@ def test_batch_continues_past_a_bad_pair(data, tmp_path, capsys):
         ("unbalanced_quote", r"pairs\.txt:1: malformed pairs line"),
         ("missing_template", "--template .*: no such file"),
         ("bad_option", "--refine must be >= 0"),
+        ("bad_spectral", "--spectral must be 0 .off. or at least 4"),
         ("adapt_partial", "--adapt .* cannot be combined with --partial"),
     ],
 )
@@ -210,6 +230,7 @@ def test_bad_input_exits_2_with_one_line_and_keeps_earlier_results(data, tmp_pat
         "unbalanced_quote": ["--pairs", pairs],
         "missing_template": [*good, "--template", root / "nope.ply"],
         "bad_option": [*good, "--refine", "-3"],
+        "bad_spectral": [*good, "--spectral", "2"],
         "adapt_partial": [*good, "--adapt", "3", "--partial"],
     }[case]
     if case == "missing_checkpoint":

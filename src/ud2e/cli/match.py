@@ -1,7 +1,8 @@
 """`ud2e match`: dense correspondence between two meshes, or between the pairs listed in a file.
 
     ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
-               [--latent-steps N] [--refine N] [--up-axis AXIS] [--units U] [--overwrite] [--quiet]
+               [--latent-steps N] [--refine N] [--spectral K] [--up-axis AXIS] [--units U] [--overwrite]
+               [--quiet]
     ud2e match --pairs PAIRS.txt -o OUT ...
 
 One pair writes its result folder at OUT (`ud2e.match_files`); OUT must not exist or be empty, unless
@@ -69,6 +70,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--refine-lr", type=float, default=2e-3, help="learning rate of --refine")
     p.add_argument("--arap-weight", type=float, default=None,
                    help="ARAP weight of --refine (default: the checkpoint's)")
+    p.add_argument("--spectral", type=int, default=0, metavar="K",
+                   help="refine the map by ZoomOut up to K Laplace-Beltrami eigenfunctions, seeded by the "
+                        "deformation (e.g. 100; a few seconds a pair; 0: off). The deformed source stays the "
+                        "network's; correspondence.txt comes from the refinement")
+    p.add_argument("--spectral-samples", type=int, default=1500, metavar="S",
+                   help="farthest-point samples per shape on which --spectral iterates")
     p.add_argument("--partial", action="store_true", help="one-sided Chamfer from the target (scans with holes)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchies")
     p.add_argument("--no-picture", action="store_true", help="do not render match.png")
@@ -89,6 +96,10 @@ def _options(args: argparse.Namespace):
     for name, value in rates:
         if not value > 0:
             raise UsageError(f"{name} must be > 0, got {value}")
+    if args.spectral < 0 or 0 < args.spectral < 4:
+        raise UsageError(f"--spectral must be 0 (off) or at least 4, got {args.spectral}")
+    if args.spectral_samples < 10:
+        raise UsageError(f"--spectral-samples must be at least 10, got {args.spectral_samples}")
     if args.arap_weight is not None and not args.arap_weight >= 0:
         raise UsageError(f"--arap-weight must be >= 0, got {args.arap_weight}")
     template = None
@@ -101,6 +112,7 @@ def _options(args: argparse.Namespace):
         latent_lr=args.latent_lr, refine_steps=args.refine,
         refine_lr=args.refine_lr, arap_weight=args.arap_weight, partial=args.partial, seed=args.seed,
         picture=not args.no_picture, up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units,
+        spectral_k=args.spectral, spectral_samples=args.spectral_samples,
     )
 
 
