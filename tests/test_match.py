@@ -15,6 +15,7 @@ from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.io import save_mesh
 from ud2e.nn.model import UD2ENet
+from tests.mesh.test_zoomout import bumpy_body
 from tests.synthetic_pairs import match_config
 
 TINY = match_config(decimate_to=300)
@@ -218,9 +219,7 @@ def test_a_deformation_worse_than_the_start_and_a_collapsed_map_are_warned_about
 def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientation(matcher):
     """Onto itself the identity seed stays the identity, both ways; a map that reverses the orientation (a
     mirrored one) is warned about."""
-    capsule = trimesh.creation.capsule(height=1.2, radius=0.25, count=[10, 10])
-    verts = np.asarray(capsule.vertices)[:, [0, 2, 1]] * [1.0, 1.0, -1.0] * [1.0, 1.0, 0.7]
-    faces = np.asarray(capsule.faces)
+    verts, faces, _ = bumpy_body(3)  # no symmetry, so no repeated eigenvalues
     same = matcher.match((verts, faces), (verts, faces), MatchOptions(spectral_k=16, spectral_samples=150))
     every = np.arange(len(verts))
     np.testing.assert_array_equal(same.correspondence, every)

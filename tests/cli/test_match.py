@@ -12,6 +12,7 @@ from ud2e.cli import main
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.io import load_mesh, save_mesh
 from ud2e.nn.model import UD2ENet
+from tests.mesh.test_zoomout import bumpy_body
 from tests.synthetic_pairs import match_config
 
 TINY = match_config(decimate_to=300)
@@ -106,11 +107,14 @@ def test_refine_and_latent_stages_are_reported(data, tmp_path, capsys):
 
 
 def test_spectral_stage_maps_a_shape_onto_itself_and_is_reported(data, tmp_path, capsys):
-    """The untrained model is the identity, so the seed of a capsule onto itself is the identity map; ZoomOut
-    keeps it (C = I on one shared basis), both ways, and the map keeps the orientation."""
+    """The untrained model is the identity, so the seed of a body onto itself is the identity map; ZoomOut
+    keeps it (C = I on one shared basis), both ways, and the map keeps the orientation. The body has no
+    symmetry, so no eigenvalue repeats."""
     root, _, _ = data
     out = tmp_path / "out"
-    code, _, err = _run(capsys, root / "capsule.ply", root / "capsule.ply", "-o", out, "--checkpoint",
+    verts, faces, _ = bumpy_body(3)
+    save_mesh(tmp_path / "body.ply", verts, faces)
+    code, _, err = _run(capsys, tmp_path / "body.ply", tmp_path / "body.ply", "-o", out, "--checkpoint",
                         root / "tiny.pt", "--spectral", "20", "--spectral-samples", "200", "--no-picture")
     assert (code, err) == (0, [])
     report = json.loads((out / "report.json").read_text())

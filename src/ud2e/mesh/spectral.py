@@ -77,7 +77,10 @@ def laplace_beltrami_basis(
         raise ValueError(f"the shape has no area ({area})")
     # Scaling lengths by s scales the mass by s^2 and leaves the cotangent stiffness unchanged.
     mass = mass / area
-    evals, evecs = sla.eigsh(lap.tocsc(), k=k, M=mass.tocsc(), sigma=_SHIFT, which="LM")
+    # A seeded start vector: ARPACK's default is random, which makes a basis (and the maps built on it) differ
+    # from run to run inside repeated eigenvalues.
+    start = np.random.default_rng(0).standard_normal(len(verts))
+    evals, evecs = sla.eigsh(lap.tocsc(), k=k, M=mass.tocsc(), sigma=_SHIFT, which="LM", v0=start)
     order = np.argsort(evals)
     evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
     return SpectralBasis(evecs.astype(np.float32), evals.astype(np.float32),
