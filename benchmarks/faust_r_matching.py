@@ -1,0 +1,121 @@
+"""Correspondence quality and time on remeshed FAUST (FAUST_r): ud2e's routes against ZoomOut from WKS, as a table.
+
+Every shape has its own connectivity (about 5000 vertices), so no method can lean on a shared topology. Rows,
+all run and timed in the same process, one pair after another:
+- identity: the source centred on the target, nearest target vertex;
+- ud2e: `Matcher.match` with the network alone;
+- ud2e --spectral K: the same, its map refined by ZoomOut to K eigenfunctions (`ud2e.mesh.zoomout`);
+- WKS + ZoomOut (pyFM): the `pyfmaps` package's functional map from WKS descriptors (100 of them, every 5th
+  kept, 50 eigenfunctions, w_descr 1, w_lap 1e-2, w_dcomm 1e-1, no orientation term), refined by its
+  ZoomOut to 150 eigenfunctions on 3000 samples: an intrinsic method with no network.
+Error: the literature's, mean geodesic distance on the target between the predicted and the true vertex over
+the 5000 ground-truth rows of the .vts files, divided by sqrt(area) of the target, x100. Seconds: the whole
+call, from the two files to the map (ud2e: loading, decimation, network, refinement).
+
+    python benchmarks/faust_r_matching.py [--pairs 40] [--seed 0] [--spectral 100] [--threads 2] [--skip-pyfm]
+
+Needs ../shared/data/faust_r (research use only; read in place); the pyFM row needs `pip install pyfmaps`.
+Pairs: seeded ordered pairs of distinct shapes among 000-079 (`ud2e.data.pairs.sample_pairs`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from ud2e.data.pairs import sample_pairs
+from ud2e.geodesic import normalized_pair_distances
+
+FAUST_R = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust_r" / "train"
+SHAPES = 80
+LIMB_SWAP = 20.0  # a pair above this error has swapped or lost a limb
+
+
+def load_shape(index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(verts, faces, ground-truth rows, 0-based) of FAUST_r shape `index`."""
+    mesh = trimesh.load(FAUST_R / f"tr_reg_{index:03d}.off", process=False)
+    rows = np.loadtxt(FAUST_R / f"tr_reg_{index:03d}.vts", dtype=np.int64) - 1
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), rows
+
+
+def wks_zoomout(src: tuple, tgt: tuple) -> np.ndarray:
+    """pyFM's WKS functional map refined by ZoomOut: for every source vertex, a target vertex."""
+    from pyFM.functional import FunctionalMapping
+    from pyFM.mesh import TriMesh
+
+    # pyFM maps mesh2 -> mesh1 pointwise, so the target is its mesh1.
+    model = FunctionalMapping(TriMesh(tgt[0], tgt[1]), TriMesh(src[0], src[1]))
+    model.preprocess(n_descr=100, descr_type="WKS", subsample_step=5, k_process=150)
+    model.fit(K=(50, 50), w_descr=1.0, w_lap=1e-2, w_dcomm=1e-1, w_orient=0.0)
+    refined = model.zoomout_refine(nit=10, step=10, subsample=3000)
+    return np.asarray(model.get_p2p(FM=refined), dtype=np.int64)
+
+
+def summary(errors: np.ndarray) -> str:
+    return (f"{errors.mean():.2f} | {np.median(errors):.2f} | {errors.max():.2f} | "
+            f"{int((errors > LIMB_SWAP).sum())}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pairs", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoint", default=None)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--spectral", type=int, default=100, help="K of the refined ud2e row")
+    parser.add_argument("--skip-pyfm", action="store_true", help="leave out the WKS + ZoomOut row")
+    parser.add_argument("--json", default=None, help="write the per-pair results here")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    if not FAUST_R.exists():
+        raise SystemExit(f"{FAUST_R} is absent: this benchmark needs FAUST_r")
+    from ud2e.match import Matcher, MatchOptions, default_checkpoint
+
+    matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
+    # FAUST_r is about 1 unit tall: the default units ("auto") bring each shape to the network's human size.
+    variants = {"ud2e": MatchOptions(picture=False),
+                f"ud2e --spectral {args.spectral}": MatchOptions(picture=False, spectral_k=args.spectral)}
+    pairs = sample_pairs(SHAPES, args.pairs, args.seed)
+    results: dict[str, list[tuple[float, float]]] = {}
+    per_pair = []
+    for i, j in pairs:
+        src, tgt = load_shape(i), load_shape(j)
+        clock = time.perf_counter()
+        predictions = {"identity": (cKDTree(tgt[0]).query(src[0] - src[0].mean(0) + tgt[0].mean(0))[1],
+                                    time.perf_counter() - clock)}
+        for name, options in variants.items():
+            clock = time.perf_counter()
+            result = matcher.match(FAUST_R / f"tr_reg_{i:03d}.off", FAUST_R / f"tr_reg_{j:03d}.off", options)
+            predictions[name] = (result.correspondence, time.perf_counter() - clock)
+        if not args.skip_pyfm:
+            clock = time.perf_counter()
+            predictions["WKS + ZoomOut (pyFM)"] = (wks_zoomout(src, tgt), time.perf_counter() - clock)
+        line = {"pair": [i, j]}
+        for name, (match, seconds) in predictions.items():
+            geo, _ = normalized_pair_distances(tgt[0], tgt[1], match[src[2]], tgt[2])
+            results.setdefault(name, []).append((100 * float(np.mean(geo)), seconds))
+            line[name] = results[name][-1]
+        per_pair.append(line)
+        if args.json:
+            Path(args.json).write_text(json.dumps({"args": vars(args), "pairs": per_pair}, indent=1))
+        print(f"pair {i:03d} -> {j:03d}: " + ", ".join(f"{k} {v[-1][0]:.2f}" for k, v in results.items()), flush=True)
+    print(f"\nFAUST_r, {len(pairs)} seeded pairs among 000-079 (seed {args.seed}), torch threads {args.threads}, "
+          f"OMP_NUM_THREADS {os.environ.get('OMP_NUM_THREADS', 'unset')}; every row timed in this run, load "
+          f"average {os.getloadavg()[0]:.2f} at its end\n")
+    header = f"| method | geodesic x100 mean | median | max | pairs above {LIMB_SWAP:.0f} | seconds per pair |"
+    lines = [header, "|---|---|---|---|---|---|"] + [
+        f"| {name} | {summary(np.array(rows)[:, 0])} | {np.array(rows)[:, 1].mean():.2f} |"
+        for name, rows in results.items()]
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
