@@ -31,19 +31,18 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
+from ud2e.data.datasets import FaustRemeshed
 from ud2e.data.pairs import sample_pairs
 from ud2e.geodesic import normalized_pair_distances
 
-FAUST_R = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust_r" / "train"
-SHAPES = 80
+FAUST_R = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust_r"
 LIMB_SWAP = 20.0  # a pair above this error has swapped or lost a limb
 
 
-def load_shape(index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(verts, faces, ground-truth rows, 0-based) of FAUST_r shape `index`."""
-    mesh = trimesh.load(FAUST_R / f"tr_reg_{index:03d}.off", process=False)
-    rows = np.loadtxt(FAUST_R / f"tr_reg_{index:03d}.vts", dtype=np.int64) - 1
-    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), rows
+def load_shape(data: FaustRemeshed, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(verts float64, faces, ground-truth rows) of shape `index`."""
+    shape = data[index]
+    return shape.verts.astype(np.float64), shape.faces, shape.gt_index
 
 
 def wks_zoomout(src: tuple, tgt: tuple) -> np.ndarray:
@@ -83,17 +82,18 @@ def main() -> None:
     # FAUST_r is about 1 unit tall: the default units ("auto") bring each shape to the network's human size.
     variants = {"ud2e": MatchOptions(picture=False),
                 f"ud2e --spectral {args.spectral}": MatchOptions(picture=False, spectral_k=args.spectral)}
-    pairs = sample_pairs(SHAPES, args.pairs, args.seed)
+    data = FaustRemeshed(FAUST_R)
+    pairs = sample_pairs(len(data), args.pairs, args.seed)
     results: dict[str, list[tuple[float, float]]] = {}
     per_pair = []
     for i, j in pairs:
-        src, tgt = load_shape(i), load_shape(j)
+        src, tgt = load_shape(data, i), load_shape(data, j)
         clock = time.perf_counter()
         predictions = {"identity": (cKDTree(tgt[0]).query(src[0] - src[0].mean(0) + tgt[0].mean(0))[1],
                                     time.perf_counter() - clock)}
         for name, options in variants.items():
             clock = time.perf_counter()
-            result = matcher.match(FAUST_R / f"tr_reg_{i:03d}.off", FAUST_R / f"tr_reg_{j:03d}.off", options)
+            result = matcher.match(data.path(i), data.path(j), options)
             predictions[name] = (result.correspondence, time.perf_counter() - clock)
         if not args.skip_pyfm:
             clock = time.perf_counter()
