@@ -74,3 +74,24 @@ def test_farthest_point_samples_are_distinct_spread_and_deterministic(sphere):
     assert len(farthest_point_samples(verts, 10_000)) == len(verts)
     with pytest.raises(ValueError, match="count must be >= 1"):
         farthest_point_samples(verts, 0)
+
+
+def test_a_basis_interpolated_from_a_decimation_matches_the_full_one():
+    """The first eigenfunctions of a 600-vertex decimation, read at the 2562 full vertices, agree with the
+    full mesh's own (up to sign; eigenvalues 1-4 are distinct on this body)."""
+    from ud2e.mesh.decimate import decimate_mesh
+    from ud2e.mesh.spectral import interpolated_basis
+    from tests.mesh.test_zoomout import bumpy_body
+
+    verts, faces, _ = bumpy_body(4)
+    full = laplace_beltrami_basis(verts, faces, 6)
+    coarse = decimate_mesh(verts, faces, 600)
+    read = interpolated_basis(verts, coarse.verts, coarse.faces, 6)
+    assert read.shape == (len(verts), 6)
+    mass = full.mass.astype(np.float64)
+    for i in range(1, 5):
+        a, b = full.evecs[:, i].astype(np.float64), read[:, i]
+        cosine = abs((mass * a * b).sum()) / np.sqrt((mass * a * a).sum() * (mass * b * b).sum())
+        assert cosine > 0.98, (i, cosine)
+    same = interpolated_basis(verts, verts, faces, 6)  # a mesh read on itself: its own basis
+    np.testing.assert_allclose(np.abs(same), np.abs(full.evecs), atol=1e-4)

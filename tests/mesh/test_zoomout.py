@@ -107,3 +107,52 @@ def test_large_shapes_are_refined_between_their_decimations():
     assert error(refined.target_to_source) < 0.7 * coarse_edge
     assert np.linalg.norm(target_verts[refined.source_to_target] - verts, axis=1).mean() < 0.7 * coarse_edge
     assert refined.source_to_target.shape == (len(verts),) and refined.target_to_source.shape == (len(verts),)
+
+
+def test_zoomout_least_squares_through_one_qr_match_a_fresh_lstsq():
+    verts, faces, _ = bumpy_body(2)
+    phi = laplace_beltrami_basis(verts, faces, 15).evecs.astype(np.float64)
+    seed = corrupted(np.arange(len(verts)), verts, neighbours=4)
+    fmap, _ = zoomout(phi, phi, seed, k_start=15)  # one iteration at the full size
+    np.testing.assert_allclose(fmap, functional_map(phi, phi, seed), atol=1e-4)
+
+
+def test_the_anchor_keeps_a_symmetric_shape_on_the_side_of_the_deformation():
+    """An ellipsoid is mirror-symmetric, so ZoomOut from a mirrored seed stays mirrored (it is blind to
+    symmetry); anchored to the true positions (the deformation's), it recovers the right map."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    verts, faces = np.asarray(sphere.vertices) * [1.0, 1.6, 0.7], np.asarray(sphere.faces)
+    perm = np.random.default_rng(3).permutation(len(verts))
+    target_verts, target_faces = verts[perm], np.argsort(perm)[faces]
+    mirrored = cKDTree(verts).query(target_verts * [-1.0, 1.0, 1.0])[1]
+    plain = refine_map_spectrally(verts, faces, target_verts, target_faces, mirrored, k=30, samples=642)
+    anchored = refine_map_spectrally(verts, faces, target_verts, target_faces, mirrored, k=30, samples=642,
+                                     anchor=verts, anchor_weight=20.0)  # a whole-body mirror needs a strong one
+    edge = np.linalg.norm(verts[faces[:, 0]] - verts[faces[:, 1]], axis=1).mean()
+
+    def error(t2s):  # mean distance from each target vertex's source to the true one, in edge lengths
+        return np.linalg.norm(verts[t2s] - verts[perm], axis=1).mean() / edge
+
+    assert error(mirrored) > 5.0 and error(plain.target_to_source) > 5.0
+    assert error(anchored.target_to_source) < 1.0
+
+
+def test_bases_of_decimated_copies_read_at_full_resolution_refine_as_well():
+    from ud2e.mesh.decimate import decimate_mesh
+
+    verts, faces, _ = bumpy_body(4)  # 2562 vertices
+    perm = np.random.default_rng(4).permutation(len(verts))
+    target_verts, target_faces = verts[perm], np.argsort(perm)[faces]
+    coarse_s, coarse_t = decimate_mesh(verts, faces, 800), decimate_mesh(target_verts, target_faces, 800)
+    seed = corrupted(perm, verts, neighbours=40)
+    refined = refine_map_spectrally(verts, faces, target_verts, target_faces, seed, k=40, samples=600,
+                                    source_coarse=(coarse_s.verts, coarse_s.faces),
+                                    target_coarse=(coarse_t.verts, coarse_t.faces), anchor=verts, both_ways=False)
+    edge = np.linalg.norm(verts[faces[:, 0]] - verts[faces[:, 1]], axis=1).mean()
+
+    def error(s2t):  # mean distance from each source vertex's image to its true image, in edge lengths
+        return np.linalg.norm(target_verts[s2t] - verts, axis=1).mean() / edge
+
+    assert np.linalg.norm(verts[seed] - verts[perm], axis=1).mean() / edge > 2.0  # the seed, target -> source
+    assert error(refined.source_to_target) < 0.5
+    assert refined.target_to_source is None
