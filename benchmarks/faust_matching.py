@@ -13,16 +13,17 @@ after another:
   faces), no landmarks, from the centred source; nearest target vertex of the result;
 - rigid ICP + nricp_sumner: the same non-rigid ICP started from the rigid ICP alignment (its seconds include
   the ICP's), as a registration pipeline would run them;
-- ud2e: `ud2e match` with the given checkpoint (the bundled one by default): the network alone, then with
-  `--refine N` (node transforms optimized), with `--spectral K` (its map refined by ZoomOut, when asked for) and
-  with `--adapt N` (a copy of the network fine-tuned on the pair).
+- ud2e: `ud2e match` with the given checkpoint (the bundled one by default): the network alone
+  (`--network-only`), the default route (ZoomOut anchored to the deformation, `--spectral 70`, and the
+  deformation refitted to it), and when asked for: the network with `--refine N` (node transforms optimized)
+  or `--adapt N` (a copy of the network fine-tuned on the pair), `--spectral K` and `--turns N`.
   Its seconds are the whole `Matcher.match` call from the two files: loading, decimation, network, outputs.
 Errors against the ground truth (FAUST registrations share one topology: vertex i <-> vertex i): mean
 Euclidean distance between predicted and true target vertex over all vertices (cm), and mean geodesic error /
 sqrt(area) x100 over a seeded sample of `--geodesic-rows` vertices per pair.
 
     python benchmarks/faust_matching.py [--pairs 10] [--seed 0] [--checkpoint CKPT] [--threads 2] [--refine 100]
-        [--adapt 300] [--spectral 100] [--baselines-only] [--skip-nricp] [--json PER_PAIR.json]
+        [--adapt 300] [--spectral 100] [--turns 8] [--baselines-only] [--skip-nricp] [--json PER_PAIR.json]
 
 `--baselines-only` leaves out the ud2e rows (the `--adapt` row takes about a minute per pair on a CPU).
 `--threads` sets torch's threads; run under `OMP_NUM_THREADS=N` to give numpy and scipy the same number.
@@ -129,10 +130,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--refine", type=int, default=100)
+    parser.add_argument("--refine", type=int, default=100, help="steps of the --refine row (0: leave it out)")
     parser.add_argument("--adapt", type=int, default=300, help="steps of the --adapt row (0: leave it out)")
     parser.add_argument("--spectral", type=int, default=0,
                         help="K of a `ud2e --spectral K` row (ZoomOut seeded by the network; 0: leave it out)")
+    parser.add_argument("--turns", type=int, default=1, help="N of a `ud2e --turns N` row (1: leave it out)")
     parser.add_argument("--baselines-only", action="store_true", help="leave out every ud2e row")
     parser.add_argument("--skip-nricp", action="store_true", help="leave out the nricp_sumner rows")
     parser.add_argument("--skip-icp", action="store_true",
@@ -151,12 +153,18 @@ def main() -> None:
         from ud2e.match import Matcher, MatchOptions, default_checkpoint
 
         matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
-        variants = {"ud2e": MatchOptions(picture=False),
-                    f"ud2e --refine {args.refine}": MatchOptions(picture=False, refine_steps=args.refine)}
+        variants = {"ud2e --network-only": MatchOptions(picture=False, spectral_k=0),
+                    "ud2e (default route)": MatchOptions(picture=False)}
+        if args.refine > 0:
+            variants[f"ud2e --network-only --refine {args.refine}"] = MatchOptions(
+                picture=False, spectral_k=0, refine_steps=args.refine)
         if args.spectral > 0:
             variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
+        if args.turns > 1:
+            variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns)
         if args.adapt > 0:
-            variants[f"ud2e --adapt {args.adapt}"] = MatchOptions(picture=False, adapt_steps=args.adapt)
+            variants[f"ud2e --network-only --adapt {args.adapt}"] = MatchOptions(
+                picture=False, spectral_k=0, adapt_steps=args.adapt)
     results: dict[str, list[tuple[float, float, float]]] = {}
     for i, j in pairs:
         a, b = data[i], data[j]

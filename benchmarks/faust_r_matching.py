@@ -3,8 +3,9 @@
 Every shape has its own connectivity (about 5000 vertices), so no method can lean on a shared topology. Rows,
 all run and timed in the same process, one pair after another:
 - identity: the source centred on the target, nearest target vertex;
-- ud2e: `Matcher.match` with the network alone;
-- ud2e --spectral K: the same, its map refined by ZoomOut to K eigenfunctions (`ud2e.mesh.zoomout`);
+- ud2e --network-only: `Matcher.match` with the network alone;
+- ud2e (default route): its map refined by ZoomOut anchored to the deformation (`ud2e.mesh.zoomout`), the
+  deformation refitted to it; `--spectral K` adds a row with K eigenfunctions;
 - WKS + ZoomOut (pyFM): the `pyfmaps` package's functional map from WKS descriptors (100 of them, every 5th
   kept, 50 eigenfunctions, w_descr 1, w_lap 1e-2, w_dcomm 1e-1, no orientation term), refined by its
   ZoomOut to 150 eigenfunctions on 3000 samples: an intrinsic method with no network.
@@ -12,7 +13,7 @@ Error: the literature's, mean geodesic distance on the target between the predic
 the 5000 ground-truth rows of the .vts files, divided by sqrt(area) of the target, x100. Seconds: the whole
 call, from the two files to the map (ud2e: loading, decimation, network, refinement).
 
-    python benchmarks/faust_r_matching.py [--pairs 40] [--seed 0] [--spectral 100] [--threads 2] [--skip-pyfm]
+    python benchmarks/faust_r_matching.py [--pairs 40] [--seed 0] [--spectral K] [--threads 2] [--skip-pyfm]
 
 Needs ../shared/data/faust_r (research use only; read in place); the pyFM row needs `pip install pyfmaps`.
 Pairs: seeded ordered pairs of distinct shapes among 000-079 (`ud2e.data.pairs.sample_pairs`).
@@ -69,7 +70,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--spectral", type=int, default=100, help="K of the refined ud2e row")
+    parser.add_argument("--spectral", type=int, default=0, help="K of an extra `--spectral K` ud2e row (0: none)")
     parser.add_argument("--skip-pyfm", action="store_true", help="leave out the WKS + ZoomOut row")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
     args = parser.parse_args()
@@ -80,8 +81,10 @@ def main() -> None:
 
     matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
     # FAUST_r is about 1 unit tall: the default units ("auto") bring each shape to the network's human size.
-    variants = {"ud2e": MatchOptions(picture=False),
-                f"ud2e --spectral {args.spectral}": MatchOptions(picture=False, spectral_k=args.spectral)}
+    variants = {"ud2e --network-only": MatchOptions(picture=False, spectral_k=0),
+                "ud2e (default route)": MatchOptions(picture=False)}
+    if args.spectral > 0:
+        variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
     data = FaustRemeshed(FAUST_R)
     pairs = sample_pairs(len(data), args.pairs, args.seed)
     results: dict[str, list[tuple[float, float]]] = {}

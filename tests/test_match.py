@@ -75,9 +75,12 @@ def test_closest_points_match_a_brute_force_search():
     assert (bary > -1e-9).all() and np.allclose(bary.sum(axis=1), 1.0)
 
 
+NETWORK_ONLY = MatchOptions(spectral_k=0)
+
+
 def test_identity_model_moves_the_centred_source_to_the_target_centre(matcher, files):
     root, verts, faces = files
-    result = matcher.match(root / "source.ply", root / "target.ply")
+    result = matcher.match(root / "source.ply", root / "target.ply", NETWORK_ONLY)
     units = result.report["units"]
     target = verts * [1.0, 1.3, 0.8] + [0.5, 0.0, 0.2]
     s, t = units["source_scale"], units["target_scale"]  # each input scaled on its own
@@ -96,8 +99,9 @@ def test_identity_model_moves_the_centred_source_to_the_target_centre(matcher, f
 def test_template_equal_to_the_source_gives_the_direct_match(matcher, files):
     """Identity model, template = source: template->source is the identity, so the composition is direct."""
     root, _, _ = files
-    direct = matcher.match(root / "source.ply", root / "target.ply")
-    composed = matcher.match(root / "source.ply", root / "target.ply", MatchOptions(template=root / "source.ply"))
+    direct = matcher.match(root / "source.ply", root / "target.ply", NETWORK_ONLY)
+    composed = matcher.match(root / "source.ply", root / "target.ply",
+                             MatchOptions(template=root / "source.ply", spectral_k=0))
     np.testing.assert_allclose(composed.deformed, direct.deformed, atol=1e-5)
     np.testing.assert_array_equal(composed.correspondence, direct.correspondence)
     assert set(composed.report["stages"]) == {"template->source", "template->target"}

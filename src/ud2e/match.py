@@ -26,28 +26,31 @@ from __future__ import annotations
 import importlib.resources
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse
 import torch
 import trimesh
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ud2e.adapt import adapt_network
 from ud2e.checkpoint import load_checkpoint
 from ud2e.config import RunConfig
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
+from ud2e.deform.fit import fit_to_goals
 from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.maps import carry_attributes
 from ud2e.match_inputs import MeshInput, load_input
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
-from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame
+from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame, yaw_rotation
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.map_orientation import orientation_score
-from ud2e.mesh.zoomout import SpectralMap, refine_map_spectrally, refine_map_through_decimation
+from ud2e.mesh.zoomout import ANCHOR_WEIGHT, SpectralMap, refine_map_spectrally, refine_map_through_decimation
 from ud2e.nn.model import UD2ENet
 from ud2e.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
 
@@ -56,6 +59,8 @@ __all__ = ["MatchOptions", "MatchResult", "Matcher", "default_checkpoint", "huma
 REPORT_FORMAT = "ud2e-match-v2"
 DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
 WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
+DEFAULT_SPECTRAL_K = 70  # the default route: 4.9 s whole command on 2 threads for 7k-vertex bodies (README)
+DEFAULT_SPECTRAL_SAMPLES = 1000
 
 
 def default_checkpoint() -> Path:
@@ -83,10 +88,15 @@ class MatchOptions:
             the network's +Y (`ud2e.mesh.frame`).
         target_up_axis: the target's up axis; None: `up_axis`.
         units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
-        spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`, ZoomOut
-            seeded by the deformation's map; 0: off). The correspondence then comes from it, and the deformed
-            source stays the network's (the two no longer tell exactly the same story).
+        spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`: ZoomOut
+            seeded by the deformation's map and anchored to the deformed source; 0: off, the network alone).
+            The correspondence then comes from it.
         spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
+        spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
+            ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
+        turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
+            the network and scored by its refined map's orientation score; the best is kept (for bodies that
+            do not face +Z). About 1.3 s each on 2 threads for 7k-vertex bodies.
     """
 
     template: Path | None = None
@@ -103,13 +113,21 @@ class MatchOptions:
     up_axis: str = "y"
     target_up_axis: str | None = None
     units: str = "auto"
-    spectral_k: int = 0
-    spectral_samples: int = 1500
+    spectral_k: int = DEFAULT_SPECTRAL_K
+    spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
+    spectral_anchor: float = ANCHOR_WEIGHT
+    turns: int = 1
 
     def __post_init__(self) -> None:
         if self.spectral_k < 0 or (self.spectral_k and self.spectral_k < 4) or self.spectral_samples < 10:
             raise ValueError(f"spectral_k must be 0 (off) or >= 4 and spectral_samples >= 10, got "
                              f"{self.spectral_k} and {self.spectral_samples}")
+        if isinstance(self.turns, bool) or not isinstance(self.turns, int) or self.turns < 1:
+            raise ValueError(f"turns must be an int >= 1, got {self.turns!r}")
+        if self.turns > 1 and (self.spectral_k == 0 or self.template is not None):
+            raise ValueError("turns > 1 scores each turn by its spectral map: it needs spectral_k > 0 and no template")
+        if not (np.isfinite(self.spectral_anchor) and self.spectral_anchor >= 0):
+            raise ValueError(f"spectral_anchor must be a finite number >= 0, got {self.spectral_anchor}")
         if self.partial and self.adapt_steps > 0:
             raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
                              "combined with --partial / partial=True")
@@ -129,7 +147,8 @@ class MatchResult:
         correspondence: (V,) target vertex of every source vertex: the nearest one to its deformed position, or
             the spectral refinement's (`MatchOptions.spectral_k`).
         report: what report.json holds.
-        refined_target_to_source: (W,) the spectral refinement's map the other way; None without it.
+        refined_target_to_source: (W,) the spectral refinement's map the other way; None without it, and None
+            when the deformation was refitted to the map (`target_to_source` then reads the refitted deformation).
     """
 
     source: Mesh
@@ -230,8 +249,9 @@ class Matcher:
 
     def _deform(
         self, moving: PreparedShape, fixed: PreparedShape, options: MatchOptions, timings: dict[str, float]
-    ) -> tuple[np.ndarray, dict]:
-        """Full-resolution `moving` deformed onto `fixed` (working units, fixed's frame), and per-stage Chamfers."""
+    ) -> tuple[np.ndarray, dict, NodeTransforms]:
+        """Full-resolution `moving` deformed onto `fixed` (working units, fixed's frame), per-stage Chamfers and
+        the final node transforms."""
         clock = time.perf_counter()
         src, tgt = moving.prepared.to(self.device), fixed.prepared.to(self.device)
         with torch.no_grad():
@@ -284,7 +304,7 @@ class Matcher:
             cpu = NodeTransforms(transforms.rot.detach().cpu(), transforms.trans.detach().cpu())
             deformed = deform_full_resolution(moving, fixed.center, cpu, full_resolution_source_anchors(moving))
         timings["deformation"] += time.perf_counter() - clock
-        return deformed.numpy().astype(np.float64), stages
+        return deformed.numpy().astype(np.float64), stages, cpu
 
     @staticmethod
     def _chamfer(src, tgt, transforms: NodeTransforms, partial: bool) -> float:
@@ -313,6 +333,33 @@ class Matcher:
             timings["prepare"] += time.perf_counter() - clock
         return self._templates[key]
 
+    def _choose_turn(self, src: PreparedShape, tgt_mesh: Mesh, tgt_rot: np.ndarray, tgt_scale: float,
+                     options: MatchOptions) -> tuple[float, PreparedShape, dict]:
+        """Try `options.turns` turns of the target about the vertical; keep the one whose network map, refined
+        spectrally, best keeps the surface's orientation (a body matched back to front reverses it)."""
+        if options.template is not None or tgt_mesh.is_point_cloud:
+            raise ValueError("turns > 1 (--turns) needs a direct match onto a target mesh with faces (no "
+                             "template, no point cloud): the turns are scored by the map's orientation")
+        network_only = replace(options, adapt_steps=0, latent_steps=0, refine_steps=0, turns=1)
+        spare = dict.fromkeys(("network", "adapt", "latent", "refine", "deformation"), 0.0)
+        candidates = []
+        for turn in np.arange(options.turns) * 360.0 / options.turns:
+            verts = tgt_scale * tgt_mesh.verts @ (yaw_rotation(turn) @ tgt_rot).T
+            prepared = self._prepare(tgt_mesh, verts, options.seed + 1, "target")
+            deformed, _, _ = self._deform(src, prepared, network_only, spare)
+            seed_map = cKDTree(prepared.verts).query(deformed)[1]
+            _, info = _refine_spectrally(src, prepared, deformed, seed_map, network_only, both_ways=False)
+            candidates.append((float(turn), info["orientation_score"], prepared))
+        best = max(candidates, key=lambda c: c[1])
+        rival = max((c for c in candidates if _angle_between(c[0], best[0]) >= TURN_RIVAL_DEGREES),
+                    key=lambda c: c[1], default=None)
+        info = {"candidates_deg": [c[0] for c in candidates], "orientation_scores": [c[1] for c in candidates],
+                "chosen_deg": best[0], "margin": None if rival is None else best[1] - rival[1],
+                "note": "turns of the target about the vertical (the network's +Y), each scored by the orientation "
+                        "score of its spectrally refined map; margin: the chosen one's score minus the best score "
+                        f"{TURN_RIVAL_DEGREES:g} degrees or more away"}
+        return best[0], best[2], info
+
     # ------------------------------------------------------------------------------------------ public
 
     def match(self, source: MeshInput, target: MeshInput, options: MatchOptions | None = None) -> MatchResult:
@@ -332,7 +379,7 @@ class Matcher:
         """
         options = MatchOptions() if options is None else options
         timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation",
-                                 "spectral"), 0.0)
+                                 "spectral", "fit"), 0.0)
         clock = time.perf_counter()
         src_in = load_input(source, "source", allow_point_cloud=False)
         tgt_in = load_input(target, "target", allow_point_cloud=True)
@@ -355,15 +402,21 @@ class Matcher:
 
         report: dict = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
                         "source_format": None if src_in.path is None else src_in.path.suffix.lower()}
+        if options.turns > 1:
+            clock = time.perf_counter()
+            turn, tgt, report["turns"] = self._choose_turn(src, tgt_mesh, tgt_rot, tgt_scale, options)
+            tgt_rot = yaw_rotation(turn) @ tgt_rot  # the chosen turn joins the target's frame rotation
+            warnings += _turn_warnings(report["turns"])
+            timings["turns"] = time.perf_counter() - clock
         stage_scales = {"source->target": tgt_scale}
         if options.template is None:
-            deformed, stages = self._deform(src, tgt, options, timings)
+            deformed, stages, transforms = self._deform(src, tgt, options, timings)
             stages = {"source->target": stages}
         else:
             tpl_mesh, tpl, tpl_scale, tpl_warnings = self._template(Path(options.template), options, timings)
             warnings += tpl_warnings
-            on_source, to_source = self._deform(tpl, src, options, timings)
-            on_target, to_target = self._deform(tpl, tgt, options, timings)
+            on_source, to_source, _ = self._deform(tpl, src, options, timings)
+            on_target, to_target, _ = self._deform(tpl, tgt, options, timings)
             clock = time.perf_counter()
             face, bary = closest_points_on_mesh(src.verts, on_source, tpl_mesh.faces)
             deformed = np.einsum("pk,pkd->pd", bary, on_target[tpl_mesh.faces[face]])
@@ -372,16 +425,26 @@ class Matcher:
             stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
             report["template"] = {"path": str(options.template), "vertices": len(tpl_mesh.verts),
                                   "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
-        deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
-        correspondence = cKDTree(tgt_mesh.verts).query(deformed)[1].astype(np.int64)
+        correspondence = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
         refined_t2s = None
         if options.spectral_k > 0:
             clock = time.perf_counter()
-            refined, report["spectral"] = _refine_spectrally(src_mesh, tgt_mesh, src, tgt, deformed, correspondence,
-                                                             options)
-            correspondence, refined_t2s = refined.source_to_target, refined.target_to_source
-            warnings += _orientation_warnings(report["spectral"])
+            fit = options.template is None  # the deformation is refitted to tell the map's story
+            try:
+                refined, report["spectral"] = _refine_spectrally(src, tgt, deformed, correspondence, options,
+                                                                 both_ways=not fit)
+            except ValueError as err:  # a triangle soup or a degenerate shape: no usable eigenbasis
+                warnings.append(f"{err}; the network's map is kept (as with --network-only)")
+                refined, fit = None, False
+            if refined is not None:
+                correspondence, refined_t2s = refined.source_to_target, refined.target_to_source
+                warnings += _orientation_warnings(report["spectral"])
             timings["spectral"] += time.perf_counter() - clock
+            if fit:  # target -> source then comes from the refitted deformation, like the network's
+                clock = time.perf_counter()
+                deformed, report["fit"] = _fit_to_map(src, tgt, transforms, deformed, correspondence, tgt_scale)
+                timings["fit"] += time.perf_counter() - clock
+        deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
         centred = ((src_verts - src.center + tgt.center) / tgt_scale) @ tgt_rot
 
         for name, stage in stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
@@ -424,28 +487,44 @@ class Matcher:
 
 ORIENTATION_DOUBT = 0.3  # a refined map whose orientation score is below this may be mirrored or wrong
 SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
+TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
+TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
+SPECTRAL_CONNECTED = 0.99  # the refinement needs one piece holding this share of the vertices (not a soup)
+SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
 
 
-def _refine_spectrally(src: Mesh, tgt: Mesh, src_prepared: PreparedShape, tgt_prepared: PreparedShape,
-                       deformed: np.ndarray, network_map: np.ndarray,
-                       options: MatchOptions) -> tuple[SpectralMap, dict]:
-    """ZoomOut seeded by the deformation's target -> source map (at full resolution, or between the decimated
-    meshes for inputs above SPECTRAL_FULL_RESOLUTION vertices); what the report says about it."""
+def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, network_map: np.ndarray,
+                       options: MatchOptions, *, both_ways: bool = True) -> tuple[SpectralMap, dict]:
+    """ZoomOut seeded by the deformation's target -> source map and anchored to the deformed source, on bases
+    of the decimated meshes read at full resolution (or, for inputs above SPECTRAL_FULL_RESOLUTION vertices,
+    between the decimated meshes); what the report says about it. Positions in the network's frame."""
+    for role, shape in (("source", src), ("target", tgt)):
+        share = _largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
+        if share < SPECTRAL_CONNECTED:
+            raise ValueError(f"spectral refinement failed: the {role} is not one connected surface (its largest "
+                             f"piece holds {100 * share:.1f}% of the decimated vertices)")
     seed = cKDTree(deformed).query(tgt.verts)[1].astype(np.int64)
     full = max(len(src.verts), len(tgt.verts)) <= SPECTRAL_FULL_RESOLUTION
-    settings = {"k": options.spectral_k, "samples": options.spectral_samples}
+    s_dec, t_dec = src.decimation, tgt.decimation
+    settings = {"k": options.spectral_k, "samples": options.spectral_samples, "step": SPECTRAL_STEP,
+                "anchor": deformed if options.spectral_anchor > 0 else None,
+                "anchor_weight": options.spectral_anchor or ANCHOR_WEIGHT}
     try:
         if full:
-            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed, **settings)
+            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed,
+                                            source_coarse=(s_dec.verts, s_dec.faces),
+                                            target_coarse=(t_dec.verts, t_dec.faces), both_ways=both_ways,
+                                            **settings)
         else:
-            s_dec, t_dec = src_prepared.decimation, tgt_prepared.decimation
             refined = refine_map_through_decimation(
-                src_prepared.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt_prepared.verts,
+                src.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt.verts,
                 (t_dec.verts, t_dec.faces, t_dec.vertex_map), seed, **settings)
     except (ValueError, RuntimeError) as err:  # eigsh on a degenerate or disconnected shape
         raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
-    info = {"k": int(refined.fmap.shape[0]), "samples": options.spectral_samples,
-            "resolution": "full" if full else "decimated meshes, carried to full resolution",
+    info = {"k": int(refined.fmap.shape[0]), "samples": options.spectral_samples, "step": SPECTRAL_STEP,
+            "anchor_weight": options.spectral_anchor,
+            "resolution": ("full (bases of the decimated meshes, interpolated)" if full
+                           else "decimated meshes, carried to full resolution"),
             "seconds": {name: round(value, 4) for name, value in refined.seconds.items()},
             "orientation_score": None, "network_orientation_score": None}
     if len(tgt.faces):
@@ -456,6 +535,56 @@ def _refine_spectrally(src: Mesh, tgt: Mesh, src_prepared: PreparedShape, tgt_pr
     info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
                                 "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
     return refined, info
+
+
+def _largest_component_share(faces: np.ndarray, num_verts: int) -> float:
+    """Share of the vertices in the largest edge-connected piece (1.0 for a point cloud: no faces)."""
+    if len(faces) == 0:
+        return 1.0
+    rows, cols = faces[:, [0, 1, 2]].ravel(), faces[:, [1, 2, 0]].ravel()
+    adjacency = scipy.sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(num_verts, num_verts))
+    _, labels = connected_components(adjacency, directed=False)
+    return float(np.bincount(labels).max() / num_verts)
+
+
+def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, deformed: np.ndarray,
+                s2t: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, dict]:
+    """The node transforms refitted (from the network's) so that every decimated source vertex reaches the
+    target vertex the refined map gives it (`ud2e.deform.fit`); the full-resolution source they deform (the
+    network's frame, like `deformed`) and what the report says about it, in the target's units."""
+    p = src.prepared
+    # Every decimated vertex goes where the map sends its nearest full-resolution vertex, plus the offset
+    # between the two (QEM moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
+    representative = cKDTree(src.verts).query(src.decimation.verts)[1]
+    offset = src.decimation.verts - src.verts[representative]
+    goals = tgt.verts[s2t[representative]] + offset - tgt.center
+    fitted = fit_to_goals(p.verts.numpy(), p.nodes.numpy(), p.anchors, p.graph_edge_index.numpy(), transforms,
+                          goals)
+    with torch.no_grad():
+        refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
+    refitted = refitted.numpy().astype(np.float64)
+    mapped = tgt.verts[s2t]
+
+    def gap(positions):  # mean distance from a deformed vertex to the target vertex the map gives it
+        return float(np.linalg.norm(positions - mapped, axis=1).mean() / tgt_scale)
+
+    info = {"map_gap_before": gap(deformed), "map_gap_after": gap(refitted),
+            "arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale,
+            "note": "map_gap: mean distance (target units) from each deformed source vertex to the target vertex "
+                    "the refined map gives it, with the network's node transforms (before) and with those "
+                    "refitted to the map with ARAP (after); arap: mean eq. 2 residual over graph edges"}
+    return refitted, info
+
+
+def _angle_between(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+def _turn_warnings(info: dict) -> list[str]:
+    if info["margin"] is None or info["margin"] >= TURN_DOUBT:
+        return []
+    return [f"the turn of the target is uncertain: {info['chosen_deg']:g} degrees scored only {info['margin']:.2f} "
+            f"above a turn {TURN_RIVAL_DEGREES:g} degrees or more away (front and back may be swapped)"]
 
 
 def _orientation_warnings(info: dict) -> list[str]:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+from scipy.spatial import cKDTree
 
 from ud2e.checkpoint import save_checkpoint
 from ud2e.cli import main
@@ -20,8 +21,8 @@ REPORT_KEYS = {
     "format", "source", "target", "checkpoint", "vertices", "target_is_point_cloud", "units", "chamfer", "stages",
     "stage_chamfer", "options", "timings_s", "warnings",
 }
-STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "spectral", "write",
-                 "picture"}
+STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "spectral", "fit",
+                 "write", "picture"}
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +66,7 @@ def test_single_pair_writes_every_output(data, tmp_path, capsys):
     root, verts, faces = data
     out = tmp_path / "out"
     code, stdout, err = _run(capsys, root / "sphere.ply", root / "ellipsoid.off", "-o", out,
-                             "--checkpoint", root / "tiny.pt")
+                             "--checkpoint", root / "tiny.pt", "--network-only")
     assert (code, err) == (0, [])
     assert "chamfer" in stdout
     deformed = load_mesh(out / "deformed.ply")
@@ -75,7 +76,7 @@ def test_single_pair_writes_every_output(data, tmp_path, capsys):
     assert correspondence.shape == (len(verts),) and correspondence.min() >= 0 and correspondence.max() < len(verts)
     report = json.loads((out / "report.json").read_text())
     assert REPORT_KEYS <= set(report)
-    assert set(report["timings_s"]) == STAGE_TIMINGS
+    assert set(report["timings_s"]) == STAGE_TIMINGS and "spectral" not in report and "fit" not in report
     assert report["checkpoint"] == {"path": str(root / "tiny.pt"), "config_name": "tiny"}
     assert report["vertices"]["source"] == 642 and report["vertices"]["source_decimated"] == 300
     assert (out / "match.png").stat().st_size > 1000
@@ -88,6 +89,36 @@ def test_single_pair_writes_every_output(data, tmp_path, capsys):
     nearest = np.argmin(((deformed.verts[:, None] - target[None]) ** 2).sum(-1), axis=1)
     np.testing.assert_array_equal(correspondence, nearest)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no temporary folder left
+
+
+def test_default_route_refines_the_map_and_refits_the_deformation_to_it(data, tmp_path, capsys):
+    """The default route: ZoomOut anchored to the deformation, then the deformation refitted to the refined
+    map, so that deformed.ply lands on the targets that correspondence.txt names."""
+    root, verts, _ = data
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, root / "sphere.ply", root / "ellipsoid.off", "-o", out, "--checkpoint",
+                        root / "tiny.pt", "--no-picture", "--quiet")
+    assert (code, err) == (0, [])
+    report = json.loads((out / "report.json").read_text())
+    assert report["spectral"]["k"] > 0 and report["options"]["spectral_k"] == 70
+    fit = report["fit"]
+    assert fit["map_gap_after"] < 0.5 * fit["map_gap_before"]
+    target = load_mesh(root / "ellipsoid.off").verts
+    deformed = load_mesh(out / "deformed.ply").verts
+    correspondence = np.loadtxt(out / "correspondence.txt", dtype=np.int64)
+    gap = np.linalg.norm(deformed - target[correspondence], axis=1).mean()
+    assert gap == pytest.approx(fit["map_gap_after"], rel=1e-4)
+    assert gap < 0.05 * np.ptp(target, axis=0).max()
+
+
+def test_network_only_conflicts_with_a_spectral_k(data, tmp_path, capsys):
+    root, _, _ = data
+    code, _, err = _run(capsys, root / "sphere.ply", root / "sphere.ply", "-o", tmp_path / "out", "--checkpoint",
+                        root / "tiny.pt", "--network-only", "--spectral", "30")
+    assert code == 2 and len(err) == 1 and "--network-only" in err[0]
+    code, _, err = _run(capsys, root / "sphere.ply", root / "sphere.ply", "-o", tmp_path / "out", "--checkpoint",
+                        root / "tiny.pt", "--network-only", "--turns", "4")
+    assert code == 2 and len(err) == 1 and "--turns" in err[0]
 
 
 def test_refine_and_latent_stages_are_reported(data, tmp_path, capsys):
@@ -125,6 +156,10 @@ def test_spectral_stage_maps_a_shape_onto_itself_and_is_reported(data, tmp_path,
     assert spectral["orientation_score"] == pytest.approx(1.0)
     assert set(spectral["seconds"]) == {"basis", "zoomout", "full_resolution"}
     assert report["timings_s"]["spectral"] > 0
+    # The deformation refitted to the identity map stays (nearly) the identity: deformed.ply tells the same story.
+    assert report["fit"]["map_gap_after"] < 1e-3 * np.ptp(verts, axis=0).max()
+    deformed = load_mesh(out / "deformed.ply").verts
+    np.testing.assert_array_equal(cKDTree(verts).query(deformed)[1], every)
 
 
 def test_adapt_stage_is_reported_before_the_others(data, tmp_path, capsys):

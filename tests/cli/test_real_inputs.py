@@ -91,6 +91,9 @@ def test_a_ply_soup_keeps_its_vertex_order_and_is_flagged(data, tmp_path, capsys
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["vertices"]["source"] == faces.size  # PLY keeps every stored vertex
     assert any("triangle soup" in line for line in err)
+    # A soup has no usable eigenbasis: the default route says so and keeps the network's map.
+    assert any("spectral refinement failed" in line and "network's map is kept" in line for line in err)
+    assert "spectral" not in report and "fit" not in report
 
 
 def test_a_source_in_metres_and_a_target_in_millimetres(data, tmp_path, capsys):

@@ -32,3 +32,11 @@ def test_units_and_the_size_guess():
         validate_frame("up", "auto")
     with pytest.raises(ValueError, match="zero size"):
         human_scale(np.zeros((3, 3)))
+
+
+def test_yaw_rotation_turns_about_the_vertical():
+    from ud2e.mesh.frame import yaw_rotation
+
+    np.testing.assert_allclose(yaw_rotation(90.0) @ [0.0, 0.0, 1.0], [1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(yaw_rotation(90.0) @ [0.0, 1.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(yaw_rotation(180.0) @ yaw_rotation(180.0), np.eye(3), atol=1e-12)

@@ -1,7 +1,7 @@
 """`ud2e match`: dense correspondence between two meshes, or between the pairs listed in a file.
 
     ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
-               [--latent-steps N] [--refine N] [--spectral K] [--up-axis AXIS] [--units U] [--overwrite]
+               [--latent-steps N] [--refine N] [--spectral K | --network-only] [--up-axis AXIS] [--units U] [--overwrite]
                [--quiet]
     ud2e match --pairs PAIRS.txt -o OUT ...
 
@@ -70,12 +70,20 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--refine-lr", type=float, default=2e-3, help="learning rate of --refine")
     p.add_argument("--arap-weight", type=float, default=None,
                    help="ARAP weight of --refine (default: the checkpoint's)")
-    p.add_argument("--spectral", type=int, default=0, metavar="K",
+    p.add_argument("--spectral", type=int, default=None, metavar="K",
                    help="refine the map by ZoomOut up to K Laplace-Beltrami eigenfunctions, seeded by the "
-                        "deformation (e.g. 100; a few seconds a pair; 0: off). The deformed source stays the "
-                        "network's; correspondence.txt comes from the refinement")
-    p.add_argument("--spectral-samples", type=int, default=1500, metavar="S",
-                   help="farthest-point samples per shape on which --spectral iterates")
+                        "deformation and anchored to it (default: 70, the default route; 0: the network alone)")
+    p.add_argument("--spectral-samples", type=int, default=None, metavar="S",
+                   help="farthest-point samples per shape on which --spectral iterates (default: 1000)")
+    p.add_argument("--spectral-anchor", type=float, default=None, metavar="W",
+                   help="weight of the deformed source's positions in ZoomOut (default: 4; 0: plain ZoomOut)")
+    p.add_argument("--turns", type=int, default=1, metavar="N",
+                   help="try N turns of the target about the vertical (4: every 90 degrees) and keep the one "
+                        "whose map best keeps the surface's orientation, for bodies that do not face +Z (about "
+                        "1.3 s each; default: 1, no search)")
+    p.add_argument("--network-only", action="store_true",
+                   help="the network's deformation alone, no spectral refinement (about 0.3 s a pair after "
+                        "start-up); the same as --spectral 0")
     p.add_argument("--partial", action="store_true", help="one-sided Chamfer from the target (scans with holes)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchies")
     p.add_argument("--no-picture", action="store_true", help="do not render match.png")
@@ -96,10 +104,26 @@ def _options(args: argparse.Namespace):
     for name, value in rates:
         if not value > 0:
             raise UsageError(f"{name} must be > 0, got {value}")
-    if args.spectral < 0 or 0 < args.spectral < 4:
-        raise UsageError(f"--spectral must be 0 (off) or at least 4, got {args.spectral}")
-    if args.spectral_samples < 10:
-        raise UsageError(f"--spectral-samples must be at least 10, got {args.spectral_samples}")
+    defaults = MatchOptions()
+    spectral = defaults.spectral_k if args.spectral is None else args.spectral
+    samples = defaults.spectral_samples if args.spectral_samples is None else args.spectral_samples
+    anchor = defaults.spectral_anchor if args.spectral_anchor is None else args.spectral_anchor
+    if args.network_only:
+        if args.spectral not in (None, 0):
+            raise UsageError(f"--network-only leaves out the spectral refinement; it cannot take --spectral "
+                             f"{args.spectral}")
+        spectral = 0
+    if spectral < 0 or 0 < spectral < 4:
+        raise UsageError(f"--spectral must be 0 (off) or at least 4, got {spectral}")
+    if args.turns < 1:
+        raise UsageError(f"--turns must be at least 1, got {args.turns}")
+    if args.turns > 1 and (spectral == 0 or args.template is not None):
+        raise UsageError("--turns scores each turn by its spectral map: it cannot be combined with --network-only, "
+                         "--spectral 0 or --template")
+    if samples < 10:
+        raise UsageError(f"--spectral-samples must be at least 10, got {samples}")
+    if not anchor >= 0 or anchor == float("inf"):
+        raise UsageError(f"--spectral-anchor must be a finite number >= 0, got {anchor}")
     if args.arap_weight is not None and not args.arap_weight >= 0:
         raise UsageError(f"--arap-weight must be >= 0, got {args.arap_weight}")
     template = None
@@ -112,7 +136,7 @@ def _options(args: argparse.Namespace):
         latent_lr=args.latent_lr, refine_steps=args.refine,
         refine_lr=args.refine_lr, arap_weight=args.arap_weight, partial=args.partial, seed=args.seed,
         picture=not args.no_picture, up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units,
-        spectral_k=args.spectral, spectral_samples=args.spectral_samples,
+        spectral_k=spectral, spectral_samples=samples, spectral_anchor=anchor, turns=args.turns,
     )
 
 

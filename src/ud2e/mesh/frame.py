@@ -22,7 +22,7 @@ from typing import Literal, get_args
 import numpy as np
 from jaxtyping import Float
 
-__all__ = ["UNIT_FACTORS", "UpAxis", "Units", "human_scale", "input_scale", "up_axis_rotation", "validate_frame"]
+__all__ = ["UNIT_FACTORS", "UpAxis", "Units", "human_scale", "input_scale", "up_axis_rotation", "validate_frame", "yaw_rotation"]
 
 UpAxis = Literal["y", "z", "x", "-y", "-z", "-x"]
 Units = Literal["auto", "m", "cm", "mm", "in"]
@@ -53,6 +53,13 @@ def up_axis_rotation(axis: str) -> Float[np.ndarray, "3 3"]:
     if axis not in _ROTATIONS:
         raise ValueError(f"up axis must be one of {', '.join(_ROTATIONS)}; got {axis!r}")
     return np.array(_ROTATIONS[axis], dtype=np.float64)
+
+
+def yaw_rotation(degrees: float) -> Float[np.ndarray, "3 3"]:
+    """The rotation by `degrees` about the network's vertical +Y (right-handed: +Z turns towards +X)."""
+    angle = np.radians(degrees)
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def human_scale(verts: Float[np.ndarray, "V 3"]) -> float:
