@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from ud2e.mesh.spectral import farthest_point_samples, interpolated_basis, laplace_beltrami_basis
 
-__all__ = ["ANCHOR_WEIGHT", "SpectralMap", "functional_map", "nearest_rows", "refine_map_spectrally", "refine_map_through_decimation",
+__all__ = ["ANCHOR_WEIGHT", "SpectralMap", "anchor_features", "functional_map", "nearest_rows", "read_map", "refine_map_spectrally", "refine_map_through_decimation",
            "zoomout"]
 
 
@@ -44,12 +44,16 @@ class SpectralMap(NamedTuple):
         target_to_source: (W,) for every target vertex, its source vertex (None when not asked for).
         fmap: (k, k) the final functional map (source coefficients -> target coefficients).
         seconds: {"basis": ..., "zoomout": ..., "full_resolution": ...} wall time of each part.
+        bases: (phi_source (V, k), phi_target (W, k)) at full resolution, for `read_map` with another anchor.
+        samples: (source (S,), target (S,)) the vertices ZoomOut iterated on.
     """
 
     source_to_target: np.ndarray
-    target_to_source: np.ndarray
+    target_to_source: np.ndarray | None
     fmap: np.ndarray
     seconds: dict
+    bases: tuple[np.ndarray, np.ndarray] | None = None
+    samples: tuple[np.ndarray, np.ndarray] | None = None
 
 
 def nearest_rows(queries: Float[np.ndarray, "Q D"], points: Float[np.ndarray, "P E"],
@@ -139,9 +143,10 @@ def _embeddings(source: np.ndarray | torch.Tensor, target: np.ndarray | torch.Te
 def refine_map_spectrally(
     source_verts: Float[np.ndarray, "V 3"], source_faces: Int[np.ndarray, "F 3"],
     target_verts: Float[np.ndarray, "W 3"], target_faces: Int[np.ndarray, "G 3"],
-    seed_target_to_source: Int[np.ndarray, " W"], *, k: int = 100, samples: int = 1500, step: int = 1,
+    seed_target_to_source: Int[np.ndarray, " W"], *, k: int = 100, samples: int | tuple = 1500, step: int = 1,
     anchor: Float[np.ndarray, "V 3"] | None = None, anchor_weight: float = ANCHOR_WEIGHT,
     source_coarse: tuple | None = None, target_coarse: tuple | None = None, both_ways: bool = True,
+    source_rows: Int[np.ndarray, " R"] | None = None, bases: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> SpectralMap:
     """Refine a seed map by ZoomOut on Laplace-Beltrami bases of both shapes.
 
@@ -165,6 +170,11 @@ def refine_map_spectrally(
             interpolated_basis`), 2.5x cheaper for a 7k-vertex body at 2757 vertices.
         both_ways: also read the map from target to source at full resolution (as costly as the other way);
             False leaves `SpectralMap.target_to_source` None.
+        source_rows: read the source -> target map only at these source vertices (`SpectralMap.
+            source_to_target` then has one entry per row; `read_map` reads the rest later).
+        bases: (phi_source (V, k), phi_target (W, k)) computed before (`SpectralMap.bases` of an earlier
+            refinement of the same shapes, in any pose: bases are intrinsic); k then comes from them.
+            `SpectralMap.samples` of that refinement can be passed as `samples` (instead of a count) too.
 
     Returns:
         SpectralMap, both directions at full resolution.
@@ -180,20 +190,24 @@ def refine_map_spectrally(
         raise ValueError(f"spectral refinement needs shapes of at least 3 vertices, got {len(source_verts)} "
                          f"and {len(target_verts)}")
     clock = time.perf_counter()
-    phi_s = _basis(source_verts, source_faces, k, source_coarse)
-    phi_t = _basis(target_verts, target_faces, k, target_coarse)
-    anchors = None
-    if anchor is not None:
-        anchor = np.asarray(anchor, dtype=np.float64)
-        if anchor.shape != (len(source_verts), 3):
-            raise ValueError(f"the anchor must be ({len(source_verts)}, 3), got {anchor.shape}")
-        scale = anchor_weight / np.sqrt(trimesh.Trimesh(anchor, source_faces, process=False).area)
-        anchors = (scale * anchor, scale * np.asarray(target_verts, dtype=np.float64))
+    if bases is not None:
+        phi_s, phi_t = bases
+        if phi_s.shape[0] != len(source_verts) or phi_t.shape[0] != len(target_verts) or phi_s.shape[1] != phi_t.shape[1]:
+            raise ValueError(f"bases {phi_s.shape} and {phi_t.shape} do not fit {len(source_verts)} and "
+                             f"{len(target_verts)} vertices")
+        k = phi_s.shape[1]
+    else:
+        phi_s = _basis(source_verts, source_faces, k, source_coarse)
+        phi_t = _basis(target_verts, target_faces, k, target_coarse)
+    anchors = None if anchor is None else anchor_features(anchor, source_faces, target_verts, anchor_weight)
     seconds = {"basis": time.perf_counter() - clock}
 
     clock = time.perf_counter()
-    src_samples = _samples(source_verts, source_coarse, samples)
-    tgt_samples = _samples(target_verts, target_coarse, samples)
+    if isinstance(samples, tuple):
+        src_samples, tgt_samples = samples
+    else:
+        src_samples = _samples(source_verts, source_coarse, samples)
+        tgt_samples = _samples(target_verts, target_coarse, samples)
     # The seed on the samples: each target sample's source vertex, moved to the nearest source sample.
     seed_on_samples = cKDTree(source_verts[src_samples]).query(source_verts[seed[tgt_samples]])[1]
     sampled = None if anchors is None else (anchors[0][src_samples], anchors[1][tgt_samples])
@@ -202,13 +216,39 @@ def refine_map_spectrally(
     seconds["zoomout"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
-    tensor_anchors = None if anchors is None else (_tensor(anchors[0]), _tensor(anchors[1]))
-    # The source embedded in the target's basis.
-    mapped_source, target = _embeddings(_tensor(phi_s) @ _tensor(fmap).T, _tensor(phi_t), tensor_anchors)
-    s2t = _nearest(mapped_source, target).numpy().astype(np.int64)
-    t2s = _nearest(target, mapped_source).numpy().astype(np.int64) if both_ways else None
+    s2t, t2s = read_map(phi_s, phi_t, fmap, anchors, both_ways=both_ways, source_rows=source_rows)
     seconds["full_resolution"] = time.perf_counter() - clock
-    return SpectralMap(s2t, t2s, fmap.astype(np.float32), seconds)
+    return SpectralMap(s2t, t2s, fmap.astype(np.float32), seconds, (phi_s, phi_t), (src_samples, tgt_samples))
+
+
+def anchor_features(anchor: Float[np.ndarray, "V 3"], source_faces: Int[np.ndarray, "F 3"],
+                    target_verts: Float[np.ndarray, "W 3"], weight: float = ANCHOR_WEIGHT
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The anchor's rows for the nearest-row queries: the deformed source (V, 3) and the target (W, 3), scaled
+    to the deformed source's unit area and weighted."""
+    anchor = np.asarray(anchor, dtype=np.float64)
+    if anchor.ndim != 2 or anchor.shape[1] != 3 or len(anchor) == 0:
+        raise ValueError(f"the anchor must be (V, 3), got {anchor.shape}")
+    scale = weight / np.sqrt(trimesh.Trimesh(anchor, source_faces, process=False).area)
+    return scale * anchor, scale * np.asarray(target_verts, dtype=np.float64)
+
+
+def read_map(phi_source: Float[np.ndarray, "V k"], phi_target: Float[np.ndarray, "W k"], fmap: Float[np.ndarray, "k k"],
+             anchor: tuple[np.ndarray, np.ndarray] | None = None, *, both_ways: bool = True,
+             source_rows: Int[np.ndarray, " R"] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """The pointwise maps a functional map gives at full resolution: (source -> target (V,), or (R,) at
+    `source_rows`; target -> source (W,) or None), each vertex to the nearest row of the other shape in the
+    target's basis, joined by the anchor's features (`anchor_features`) when given."""
+    if anchor is not None and (len(anchor[0]) != len(phi_source) or len(anchor[1]) != len(phi_target)):
+        raise ValueError(f"the anchor must have {len(phi_source)} source and {len(phi_target)} target rows, got "
+                         f"{len(anchor[0])} and {len(anchor[1])}")
+    tensors = None if anchor is None else (_tensor(anchor[0]), _tensor(anchor[1]))
+    # The source embedded in the target's basis.
+    mapped_source, target = _embeddings(_tensor(phi_source) @ _tensor(fmap).T, _tensor(phi_target), tensors)
+    t2s = _nearest(target, mapped_source).numpy().astype(np.int64) if both_ways else None
+    if source_rows is not None:
+        mapped_source = mapped_source[torch.as_tensor(np.asarray(source_rows, dtype=np.int64))]
+    return _nearest(mapped_source, target).numpy().astype(np.int64), t2s
 
 
 def _samples(verts: np.ndarray, coarse: tuple | None, count: int) -> np.ndarray:
