@@ -221,8 +221,8 @@ def test_a_deformation_worse_than_the_start_and_a_collapsed_map_are_warned_about
 
 
 def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientation(matcher):
-    """Onto itself the identity seed stays the identity, both ways; a map that reverses the orientation (a
-    mirrored one) is warned about."""
+    """Onto itself the identity seed stays the identity, both ways; a map that keeps the orientation poorly (a
+    turned, mirrored or wrong one) is warned about."""
     verts, faces, _ = bumpy_body(3)  # no symmetry, so no repeated eigenvalues
     same = matcher.match((verts, faces), (verts, faces), MatchOptions(spectral_k=16, spectral_samples=150))
     every = np.arange(len(verts))
@@ -230,10 +230,10 @@ def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientat
     np.testing.assert_array_equal(same.target_to_source, every)
     assert same.report["spectral"]["orientation_score"] == pytest.approx(1.0)
     assert not any("orientation" in w for w in same.report["warnings"])
-    assert _orientation_warnings({"orientation_score": 0.5}) == []
+    assert _orientation_warnings({"orientation_score": 0.7}) == []
     assert _orientation_warnings({"orientation_score": None}) == []
-    (line,) = _orientation_warnings({"orientation_score": -0.9})
-    assert "score -0.90" in line and "may be mirrored" in line
+    (line,) = _orientation_warnings({"orientation_score": 0.5})  # below the doubt threshold (0.6)
+    assert "score +0.50" in line and "may be wrong" in line and "--turns" in line
     with pytest.raises(ValueError, match="spectral_k"):
         MatchOptions(spectral_k=2)
 

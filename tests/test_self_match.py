@@ -1,4 +1,5 @@
-"""What a user expects first: the bundled network, alone, matches a body onto itself as the identity.
+"""What a user expects first: a body matched onto itself comes back as the identity (the default route does;
+the bundled network alone does not yet).
 
 Issue 10, item 5: at least 95% of the vertices map to themselves and the deformed source stays within 2 mm of
 the source (mean over vertices). Measured on the demo source, the bundled models so far map 10-35% of the
@@ -20,7 +21,16 @@ SOURCE = Path(str(importlib.resources.files("ud2e") / "assets" / "demo_source.pl
 
 @pytest.fixture(scope="module")
 def result():
-    return Matcher.from_checkpoint().match(SOURCE, SOURCE, MatchOptions(picture=False))
+    return Matcher.from_checkpoint().match(SOURCE, SOURCE, MatchOptions(picture=False, spectral_k=0))
+
+
+def test_the_default_route_matches_a_body_onto_itself():
+    """The default route (anchored ZoomOut, the deformation refitted, the map read again anchored to it)
+    returns the body: measured 98.9% of the vertices to themselves, 0.09 mm mean motion."""
+    default = Matcher.from_checkpoint().match(SOURCE, SOURCE, MatchOptions(picture=False))
+    verts = load_mesh(SOURCE).verts
+    assert (default.correspondence == np.arange(len(verts))).mean() >= 0.95
+    assert np.linalg.norm(default.deformed - verts, axis=1).mean() <= 0.002
 
 
 def test_the_self_match_is_a_well_formed_map(result):

@@ -29,6 +29,7 @@ import time
 from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse
@@ -47,14 +48,16 @@ from ud2e.maps import carry_attributes
 from ud2e.match_inputs import MeshInput, load_input
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
+from ud2e.mesh.decimate import Decimation
 from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame, yaw_rotation
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.map_orientation import orientation_score
-from ud2e.mesh.zoomout import ANCHOR_WEIGHT, SpectralMap, refine_map_spectrally, refine_map_through_decimation
+from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
+                               refine_map_through_decimation)
 from ud2e.nn.model import UD2ENet
 from ud2e.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
 
-__all__ = ["MatchOptions", "MatchResult", "Matcher", "default_checkpoint", "human_scale"]
+__all__ = ["MatchOptions", "MatchResult", "Matcher", "RouteOutcome", "default_checkpoint", "human_scale", "refine_route"]
 
 REPORT_FORMAT = "ud2e-match-v2"
 DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
@@ -96,7 +99,7 @@ class MatchOptions:
             ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
         turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
             the network and scored by its refined map's orientation score; the best is kept (for bodies that
-            do not face +Z). About 1.3 s each on 2 threads for 7k-vertex bodies.
+            do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
     """
 
     template: Path | None = None
@@ -231,12 +234,13 @@ class Matcher:
 
     # ------------------------------------------------------------------------------------------ stages
 
-    def _prepare(self, mesh: Mesh, verts: np.ndarray, seed: int, role: str) -> PreparedShape:
-        """Prepare `mesh` with its vertices replaced by `verts` (in the network's frame and units)."""
+    def _prepare(self, mesh: Mesh, verts: np.ndarray, seed: int, role: str,
+                 decimation: Decimation | None = None) -> PreparedShape:
+        """Prepare `mesh` with its vertices replaced by `verts` (in the network's frame and units), decimated
+        anew or by the given `decimation` (of the same vertices)."""
         geometry = self.config.geometry
         generator = torch.Generator().manual_seed(seed)
-        decimation = None
-        if mesh.is_point_cloud and len(verts) > geometry.decimate_to:
+        if decimation is None and mesh.is_point_cloud and len(verts) > geometry.decimate_to:
             decimation = farthest_point_subsample(verts, geometry.decimate_to, seed)
         try:
             return prepare_shape(
@@ -333,32 +337,62 @@ class Matcher:
             timings["prepare"] += time.perf_counter() - clock
         return self._templates[key]
 
-    def _choose_turn(self, src: PreparedShape, tgt_mesh: Mesh, tgt_rot: np.ndarray, tgt_scale: float,
-                     options: MatchOptions) -> tuple[float, PreparedShape, dict]:
-        """Try `options.turns` turns of the target about the vertical; keep the one whose network map, refined
-        spectrally, best keeps the surface's orientation (a body matched back to front reverses it)."""
+    def _choose_turn(self, src: PreparedShape, tgt: PreparedShape, tgt_mesh: Mesh, turns: int,
+                     options: MatchOptions) -> tuple[float, dict]:
+        """Try `turns` turns of the target (prepared as `tgt`) about the vertical; keep the one whose network
+        map, refined spectrally, best keeps the surface's orientation (a body matched back to front reverses
+        it). Each turn is scored cheaply: the turned target reuses `tgt`'s decimation, both shapes' bases are
+        computed once (intrinsic, the same in every pose), and ZoomOut runs to TURN_SCORE_K on
+        TURN_SCORE_SAMPLES samples, read at the decimated source only."""
         if options.template is not None or tgt_mesh.is_point_cloud:
             raise ValueError("turns > 1 (--turns) needs a direct match onto a target mesh with faces (no "
                              "template, no point cloud): the turns are scored by the map's orientation")
-        network_only = replace(options, adapt_steps=0, latent_steps=0, refine_steps=0, turns=1)
+        scoring = replace(options, adapt_steps=0, latent_steps=0, refine_steps=0, turns=1,
+                          spectral_k=min(TURN_SCORE_K, options.spectral_k), spectral_samples=TURN_SCORE_SAMPLES)
         spare = dict.fromkeys(("network", "adapt", "latent", "refine", "deformation"), 0.0)
-        candidates = []
-        for turn in np.arange(options.turns) * 360.0 / options.turns:
-            verts = tgt_scale * tgt_mesh.verts @ (yaw_rotation(turn) @ tgt_rot).T
-            prepared = self._prepare(tgt_mesh, verts, options.seed + 1, "target")
-            deformed, _, _ = self._deform(src, prepared, network_only, spare)
-            seed_map = cKDTree(prepared.verts).query(deformed)[1]
-            _, info = _refine_spectrally(src, prepared, deformed, seed_map, network_only, both_ways=False)
-            candidates.append((float(turn), info["orientation_score"], prepared))
+        rows = _representatives(src)
+        bases, samples, candidates = None, None, []
+        for turn in np.arange(turns) * 360.0 / turns:
+            turned, _ = self._turn(tgt, tgt_mesh, float(turn), np.eye(3), options)
+            deformed, _, _ = self._deform(src, turned, scoring, spare)
+            refined, _ = _refine_spectrally(src, turned, deformed, scoring, both_ways=False, source_rows=rows,
+                                            bases=bases, samples=samples)
+            bases, samples = refined.bases, refined.samples
+            at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
+            score = orientation_score(src.decimation.verts, src.decimation.faces, turned.verts, turned.faces, at_rows)
+            candidates.append((float(turn), score))
         best = max(candidates, key=lambda c: c[1])
         rival = max((c for c in candidates if _angle_between(c[0], best[0]) >= TURN_RIVAL_DEGREES),
                     key=lambda c: c[1], default=None)
         info = {"candidates_deg": [c[0] for c in candidates], "orientation_scores": [c[1] for c in candidates],
                 "chosen_deg": best[0], "margin": None if rival is None else best[1] - rival[1],
                 "note": "turns of the target about the vertical (the network's +Y), each scored by the orientation "
-                        "score of its spectrally refined map; margin: the chosen one's score minus the best score "
-                        f"{TURN_RIVAL_DEGREES:g} degrees or more away"}
-        return best[0], best[2], info
+                        f"score of its map refined to {scoring.spectral_k} eigenfunctions on the decimated source; "
+                        f"margin: the chosen one's score minus the best score {TURN_RIVAL_DEGREES:g} degrees or "
+                        "more away"}
+        return best[0], info
+
+    def _direct(self, src: PreparedShape, tgt: PreparedShape, options: MatchOptions, timings: dict[str, float],
+                tgt_scale: float) -> tuple[np.ndarray, dict, RouteOutcome | None]:
+        """The direct match: the network's deformation, then the default route's refinement (unless off)."""
+        deformed, stages, transforms = self._deform(src, tgt, options, timings)
+        if options.spectral_k == 0:
+            return deformed, stages, None
+        route = refine_route(src, tgt, deformed, transforms, options, tgt_scale=tgt_scale)
+        timings["spectral"] += route.seconds["spectral"]
+        timings["fit"] += route.seconds["fit"]
+        return deformed, stages, route
+
+    def _turn(self, tgt: PreparedShape, tgt_mesh: Mesh, turn: float, tgt_rot: np.ndarray,
+              options: MatchOptions) -> tuple[PreparedShape, np.ndarray]:
+        """The target turned by `turn` degrees about the vertical (its decimation reused), and its new frame
+        rotation (the turn joins the up-axis rotation, so outputs return to the target's own frame)."""
+        if turn == 0.0:
+            return tgt, tgt_rot
+        rotation = yaw_rotation(turn)
+        decimation = tgt.decimation._replace(verts=tgt.decimation.verts @ rotation.T)
+        turned = self._prepare(tgt_mesh, tgt.verts @ rotation.T, options.seed + 1, "target", decimation)
+        return turned, rotation @ tgt_rot
 
     # ------------------------------------------------------------------------------------------ public
 
@@ -404,13 +438,13 @@ class Matcher:
                         "source_format": None if src_in.path is None else src_in.path.suffix.lower()}
         if options.turns > 1:
             clock = time.perf_counter()
-            turn, tgt, report["turns"] = self._choose_turn(src, tgt_mesh, tgt_rot, tgt_scale, options)
-            tgt_rot = yaw_rotation(turn) @ tgt_rot  # the chosen turn joins the target's frame rotation
+            turn, report["turns"] = self._choose_turn(src, tgt, tgt_mesh, options.turns, options)
+            tgt, tgt_rot = self._turn(tgt, tgt_mesh, turn, tgt_rot, options)
             warnings += _turn_warnings(report["turns"])
             timings["turns"] = time.perf_counter() - clock
         stage_scales = {"source->target": tgt_scale}
         if options.template is None:
-            deformed, stages, transforms = self._deform(src, tgt, options, timings)
+            deformed, stages, route = self._direct(src, tgt, options, timings, tgt_scale)
             stages = {"source->target": stages}
         else:
             tpl_mesh, tpl, tpl_scale, tpl_warnings = self._template(Path(options.template), options, timings)
@@ -425,25 +459,16 @@ class Matcher:
             stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
             report["template"] = {"path": str(options.template), "vertices": len(tpl_mesh.verts),
                                   "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
+            route = None
+            if options.spectral_k > 0:
+                route = refine_route(src, tgt, deformed, None, options, tgt_scale=tgt_scale)
+                timings["spectral"] += route.seconds["spectral"]
         correspondence = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
         refined_t2s = None
-        if options.spectral_k > 0:
-            clock = time.perf_counter()
-            fit = options.template is None  # the deformation is refitted to tell the map's story
-            try:
-                refined, report["spectral"] = _refine_spectrally(src, tgt, deformed, correspondence, options,
-                                                                 both_ways=not fit)
-            except ValueError as err:  # a triangle soup or a degenerate shape: no usable eigenbasis
-                warnings.append(f"{err}; the network's map is kept (as with --network-only)")
-                refined, fit = None, False
-            if refined is not None:
-                correspondence, refined_t2s = refined.source_to_target, refined.target_to_source
-                warnings += _orientation_warnings(report["spectral"])
-            timings["spectral"] += time.perf_counter() - clock
-            if fit:  # target -> source then comes from the refitted deformation, like the network's
-                clock = time.perf_counter()
-                deformed, report["fit"] = _fit_to_map(src, tgt, transforms, deformed, correspondence, tgt_scale)
-                timings["fit"] += time.perf_counter() - clock
+        if route is not None:
+            deformed, correspondence, refined_t2s = route.deformed, route.correspondence, route.target_to_source
+            report.update(route.report)
+            warnings += route.warnings
         deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
         centred = ((src_verts - src.center + tgt.center) / tgt_scale) @ tgt_rot
 
@@ -485,19 +510,91 @@ class Matcher:
         return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report, refined_t2s)
 
 
-ORIENTATION_DOUBT = 0.3  # a refined map whose orientation score is below this may be mirrored or wrong
+# A final map whose orientation score is below this is doubtful. Measured on the 35 FAUST benchmark pairs (bundled
+# model): all 6 pairs above geodesic x100 7 scored below it (-0.51 to 0.56), and 5 of the 29 right ones (0.51 to
+# 0.60); 36 targets turned by 90, 135 or 180 degrees scored at most 0.58 where the match went wrong.
+ORIENTATION_DOUBT = 0.6
+
+
+class RouteOutcome(NamedTuple):
+    """What `refine_route` returns (positions in the network's frame, the target's working units).
+
+    Attributes:
+        deformed: (V, 3) the source deformed: refitted to the refined map, or the network's when not refitted.
+        correspondence: (V,) target vertex of every source vertex.
+        target_to_source: (W,) the refinement's map the other way, or None (refitted: read the deformation).
+        report: the "spectral" and "fit" sections of report.json (empty when the refinement failed).
+        warnings: one line each.
+        seconds: {"spectral": ..., "fit": ...}.
+    """
+
+    deformed: np.ndarray
+    correspondence: np.ndarray
+    target_to_source: np.ndarray | None
+    report: dict
+    warnings: list
+    seconds: dict
+
+
+def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, transforms: NodeTransforms | None,
+                 options: MatchOptions, *, tgt_scale: float = 1.0) -> RouteOutcome:
+    """The default route after the deformation: ZoomOut anchored to the deformed source (`_refine_spectrally`);
+    with the deformation's node `transforms`, those refitted to the refined map and the map read once more,
+    anchored to the refitted deformation. A shape without a usable eigenbasis keeps the network's map, warned.
+
+    Args:
+        src, tgt: the prepared source and target (network frame).
+        deformed: (V, 3) the full-resolution source deformed by the network, in tgt's frame.
+        transforms: the node transforms that deformed it, or None to leave the deformation as it is (the
+            template route).
+        options: spectral_k (> 0), spectral_samples, spectral_anchor.
+        tgt_scale: the target's unit scale (report distances in the target's own units).
+    """
+    network_map = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
+    clock = time.perf_counter()
+    fit = transforms is not None  # the deformation is refitted to tell the map's story
+    rows = _representatives(src) if fit else None
+    report: dict = {}
+    try:
+        refined, report["spectral"] = _refine_spectrally(src, tgt, deformed, options, both_ways=not fit,
+                                                         source_rows=rows)
+    except ValueError as err:  # a triangle soup or a degenerate shape: no usable eigenbasis
+        seconds = {"spectral": time.perf_counter() - clock, "fit": 0.0}
+        return RouteOutcome(deformed, network_map, None, {},
+                            [f"{err}; the network's map is kept (as with --network-only)"], seconds)
+    seconds = {"spectral": time.perf_counter() - clock}
+    clock = time.perf_counter()
+    correspondence, t2s = refined.source_to_target, refined.target_to_source
+    if fit:  # target -> source then comes from the refitted deformation, like the network's
+        at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
+        refitted, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
+        if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
+            anchor = None
+            if options.spectral_anchor > 0:
+                anchor = anchor_features(refitted, src.faces, tgt.verts, options.spectral_anchor)
+            correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
+        # else: refined between decimations (large inputs): the map stays
+        report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
+        deformed = refitted
+    _score_orientation(report["spectral"], src, tgt, correspondence, network_map)
+    seconds["fit"] = time.perf_counter() - clock
+    return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds)
 SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
+TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")
+TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
 TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
 SPECTRAL_CONNECTED = 0.99  # the refinement needs one piece holding this share of the vertices (not a soup)
 SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
 
 
-def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, network_map: np.ndarray,
-                       options: MatchOptions, *, both_ways: bool = True) -> tuple[SpectralMap, dict]:
+def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, options: MatchOptions, *,
+                       both_ways: bool = True, source_rows: np.ndarray | None = None,
+                       bases: tuple | None = None, samples: tuple | None = None) -> tuple[SpectralMap, dict]:
     """ZoomOut seeded by the deformation's target -> source map and anchored to the deformed source, on bases
     of the decimated meshes read at full resolution (or, for inputs above SPECTRAL_FULL_RESOLUTION vertices,
-    between the decimated meshes); what the report says about it. Positions in the network's frame."""
+    between the decimated meshes, and then `source_rows` is ignored); what the report says about it. Positions
+    in the network's frame."""
     for role, shape in (("source", src), ("target", tgt)):
         share = _largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
         if share < SPECTRAL_CONNECTED:
@@ -506,7 +603,8 @@ def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndar
     seed = cKDTree(deformed).query(tgt.verts)[1].astype(np.int64)
     full = max(len(src.verts), len(tgt.verts)) <= SPECTRAL_FULL_RESOLUTION
     s_dec, t_dec = src.decimation, tgt.decimation
-    settings = {"k": options.spectral_k, "samples": options.spectral_samples, "step": SPECTRAL_STEP,
+    settings = {"k": options.spectral_k, "samples": options.spectral_samples if samples is None else samples,
+                "step": SPECTRAL_STEP,
                 "anchor": deformed if options.spectral_anchor > 0 else None,
                 "anchor_weight": options.spectral_anchor or ANCHOR_WEIGHT}
     try:
@@ -514,7 +612,7 @@ def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndar
             refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed,
                                             source_coarse=(s_dec.verts, s_dec.faces),
                                             target_coarse=(t_dec.verts, t_dec.faces), both_ways=both_ways,
-                                            **settings)
+                                            source_rows=source_rows, bases=bases, **settings)
         else:
             refined = refine_map_through_decimation(
                 src.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt.verts,
@@ -525,16 +623,25 @@ def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndar
             "anchor_weight": options.spectral_anchor,
             "resolution": ("full (bases of the decimated meshes, interpolated)" if full
                            else "decimated meshes, carried to full resolution"),
-            "seconds": {name: round(value, 4) for name, value in refined.seconds.items()},
-            "orientation_score": None, "network_orientation_score": None}
+            "seconds": {name: round(value, 4) for name, value in refined.seconds.items()}}
+    return refined, info
+
+
+def _score_orientation(info: dict, src: PreparedShape, tgt: PreparedShape, final_map: np.ndarray,
+                       network_map: np.ndarray) -> None:
+    """Put the orientation scores of the final and of the network's map into the spectral report `info`."""
+    info["orientation_score"] = info["network_orientation_score"] = None
     if len(tgt.faces):
-        info["orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
-                                                      refined.source_to_target)
+        info["orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces, final_map)
         info["network_orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
                                                               network_map)
     info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
                                 "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
-    return refined, info
+
+
+def _representatives(src: PreparedShape) -> np.ndarray:
+    """The full-resolution vertex nearest to every decimated vertex of a prepared shape."""
+    return cKDTree(src.verts).query(src.decimation.verts)[1].astype(np.int64)
 
 
 def _largest_component_share(faces: np.ndarray, num_verts: int) -> float:
@@ -547,33 +654,32 @@ def _largest_component_share(faces: np.ndarray, num_verts: int) -> float:
     return float(np.bincount(labels).max() / num_verts)
 
 
-def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, deformed: np.ndarray,
-                s2t: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, dict]:
+def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, at_rows: np.ndarray,
+                rows: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, dict]:
     """The node transforms refitted (from the network's) so that every decimated source vertex reaches the
-    target vertex the refined map gives it (`ud2e.deform.fit`); the full-resolution source they deform (the
-    network's frame, like `deformed`) and what the report says about it, in the target's units."""
+    target vertex the refined map gives its representative `rows` (`at_rows`; `ud2e.deform.fit`); the
+    full-resolution source they deform (the network's frame) and the ARAP residuals, in the target's units."""
     p = src.prepared
-    # Every decimated vertex goes where the map sends its nearest full-resolution vertex, plus the offset
-    # between the two (QEM moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
-    representative = cKDTree(src.verts).query(src.decimation.verts)[1]
-    offset = src.decimation.verts - src.verts[representative]
-    goals = tgt.verts[s2t[representative]] + offset - tgt.center
+    # Each decimated vertex goes where the map sends its representative, plus the offset between the two (QEM
+    # moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
+    goals = tgt.verts[at_rows] + (src.decimation.verts - src.verts[rows]) - tgt.center
     fitted = fit_to_goals(p.verts.numpy(), p.nodes.numpy(), p.anchors, p.graph_edge_index.numpy(), transforms,
                           goals)
     with torch.no_grad():
         refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
-    refitted = refitted.numpy().astype(np.float64)
-    mapped = tgt.verts[s2t]
+    info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale}
+    return refitted.numpy().astype(np.float64), info
 
-    def gap(positions):  # mean distance from a deformed vertex to the target vertex the map gives it
+
+def _map_gaps(network: np.ndarray, refitted: np.ndarray, mapped: np.ndarray, tgt_scale: float) -> dict:
+    """How far the deformed source lies from the target vertices the final map names, before and after."""
+    def gap(positions):
         return float(np.linalg.norm(positions - mapped, axis=1).mean() / tgt_scale)
 
-    info = {"map_gap_before": gap(deformed), "map_gap_after": gap(refitted),
-            "arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale,
+    return {"map_gap_before": gap(network), "map_gap_after": gap(refitted),
             "note": "map_gap: mean distance (target units) from each deformed source vertex to the target vertex "
-                    "the refined map gives it, with the network's node transforms (before) and with those "
-                    "refitted to the map with ARAP (after); arap: mean eq. 2 residual over graph edges"}
-    return refitted, info
+                    "the final map gives it, with the network's node transforms (before) and with those "
+                    "refitted to the refined map with ARAP (after); arap: mean eq. 2 residual over graph edges"}
 
 
 def _angle_between(a: float, b: float) -> float:
@@ -591,9 +697,9 @@ def _orientation_warnings(info: dict) -> list[str]:
     score = info.get("orientation_score")
     if score is None or score >= ORIENTATION_DOUBT:
         return []
-    return [f"the spectral refinement's map reverses the surface's orientation in much of the shape (score "
-            f"{score:+.2f}, below {ORIENTATION_DOUBT}): it may be mirrored (left for right) or wrong; compare "
-            f"with --spectral 0"]
+    return [f"the map may be wrong: it keeps the surface's orientation poorly (score {score:+.2f}, below "
+            f"{ORIENTATION_DOUBT}; right matches of bodies score 0.6-0.8): a target turned away from +Z, swapped "
+            f"limbs or a mirrored map; if the target does not face +Z, try --turns 8"]
 
 
 def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:

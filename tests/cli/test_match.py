@@ -119,6 +119,9 @@ def test_network_only_conflicts_with_a_spectral_k(data, tmp_path, capsys):
     code, _, err = _run(capsys, root / "sphere.ply", root / "sphere.ply", "-o", tmp_path / "out", "--checkpoint",
                         root / "tiny.pt", "--network-only", "--turns", "4")
     assert code == 2 and len(err) == 1 and "--turns" in err[0]
+    code, _, err = _run(capsys, root / "sphere.ply", root / "sphere.ply", "-o", tmp_path / "out", "--checkpoint",
+                        root / "tiny.pt", "--turns", "0")
+    assert code == 2 and len(err) == 1 and "--turns must be" in err[0]
 
 
 def test_refine_and_latent_stages_are_reported(data, tmp_path, capsys):

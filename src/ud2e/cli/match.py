@@ -78,9 +78,9 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--spectral-anchor", type=float, default=None, metavar="W",
                    help="weight of the deformed source's positions in ZoomOut (default: 4; 0: plain ZoomOut)")
     p.add_argument("--turns", type=int, default=1, metavar="N",
-                   help="try N turns of the target about the vertical (4: every 90 degrees) and keep the one "
+                   help="try N turns of the target about the vertical (8: every 45 degrees) and keep the one "
                         "whose map best keeps the surface's orientation, for bodies that do not face +Z (about "
-                        "1.3 s each; default: 1, no search)")
+                        "0.4 s a turn; default: 1, no search)")
     p.add_argument("--network-only", action="store_true",
                    help="the network's deformation alone, no spectral refinement (about 0.3 s a pair after "
                         "start-up); the same as --spectral 0")
@@ -115,9 +115,10 @@ def _options(args: argparse.Namespace):
         spectral = 0
     if spectral < 0 or 0 < spectral < 4:
         raise UsageError(f"--spectral must be 0 (off) or at least 4, got {spectral}")
-    if args.turns < 1:
-        raise UsageError(f"--turns must be at least 1, got {args.turns}")
-    if args.turns > 1 and (spectral == 0 or args.template is not None):
+    turns = args.turns
+    if turns < 1:
+        raise UsageError(f"--turns must be at least 1, got {turns}")
+    if turns > 1 and (spectral == 0 or args.template is not None):
         raise UsageError("--turns scores each turn by its spectral map: it cannot be combined with --network-only, "
                          "--spectral 0 or --template")
     if samples < 10:
@@ -136,7 +137,7 @@ def _options(args: argparse.Namespace):
         latent_lr=args.latent_lr, refine_steps=args.refine,
         refine_lr=args.refine_lr, arap_weight=args.arap_weight, partial=args.partial, seed=args.seed,
         picture=not args.no_picture, up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units,
-        spectral_k=spectral, spectral_samples=samples, spectral_anchor=anchor, turns=args.turns,
+        spectral_k=spectral, spectral_samples=samples, spectral_anchor=anchor, turns=turns,
     )
 
 

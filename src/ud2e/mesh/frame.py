@@ -55,7 +55,7 @@ def up_axis_rotation(axis: str) -> Float[np.ndarray, "3 3"]:
     return np.array(_ROTATIONS[axis], dtype=np.float64)
 
 
-def yaw_rotation(degrees: float) -> Float[np.ndarray, "3 3"]:
+def yaw_rotation(degrees: float | int) -> Float[np.ndarray, "3 3"]:
     """The rotation by `degrees` about the network's vertical +Y (right-handed: +Z turns towards +X)."""
     angle = np.radians(degrees)
     c, s = np.cos(angle), np.sin(angle)
