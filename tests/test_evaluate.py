@@ -248,3 +248,17 @@ def test_adapted_method_fits_each_pair_better_than_the_model(model):
     assert "| adapted |" in text and "adapted C_De" in text
     with pytest.raises(ValueError, match="adapt_steps must be >= 0"):
         fast(adapt_steps=-1).validate()
+
+
+def test_the_default_route_is_evaluated_on_its_own_map(model):
+    """`spectral_k` adds ud2e match's default route: on wobbly copies of one sphere (vertex i <-> vertex i) the
+    anchored ZoomOut and the refit land closer to the truth than the untrained model (measured 0.56 and 0.72 of
+    its C_De, 0.72 and 0.74 of its geodesic error: a near-sphere is close to the worst case for spectral maps,
+    its eigenvalues nearly repeat)."""
+    report = evaluate_model(model, WHOLE, Blobs(), fast(max_pairs=2, max_targets=1, spectral_k=20), progress=False)
+    assert set(report["means"]) == {"identity", "model", "default_route"}
+    for pair in report["correspondence"]:
+        assert pair["default_route"]["C_De"] < 0.8 * pair["model"]["C_De"]
+        assert pair["default_route"]["geo"] < 0.85 * pair["model"]["geo"]
+    with pytest.raises(ValueError, match="spectral_k"):
+        fast(spectral_k=2).validate()

@@ -34,8 +34,10 @@ from ud2e.config import GeometryConfig, RunConfig
 from ud2e.data.pairs import faust_pairs, sample_pairs
 from ud2e.data.shape import correspondence_pairs
 from ud2e.deform.assignment import Anchors
+from ud2e.deform.embedded import NodeTransforms
 from ud2e.geodesic import METHOD_NOTES, GeodesicSolver, mesh_area
 from ud2e.inference import PreparedShape, full_resolution_source_anchors, predict_pair, prepare_shape
+from ud2e.match import MatchOptions, refine_route
 from ud2e.metrics import chamfer_error, deformation_error, nearest_target_vertex, projection_error
 from ud2e.nn.model import UD2ENet
 
@@ -64,6 +66,9 @@ class EvaluationOptions:
         adapt_steps: also evaluate the model fine-tuned on each pair for this many steps (`ud2e.adapt`, what
             `ud2e match --adapt` does), as the method "adapted" (0: not evaluated).
         adapt_lr: the learning rate of that fine-tuning.
+        spectral_k: also evaluate `ud2e match`'s default route with K eigenfunctions (`ud2e.match.refine_route`:
+            anchored ZoomOut, the deformation refitted to the map) as the method "default_route" (0: not
+            evaluated); its geodesic error is that of its own map, not of the deformation's nearest vertices.
     """
 
     pairs: str = "all"
@@ -75,6 +80,7 @@ class EvaluationOptions:
     pck_points: int = 101
     adapt_steps: int = 0
     adapt_lr: float = 1e-3
+    spectral_k: int = 0
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad option."""
@@ -88,6 +94,8 @@ class EvaluationOptions:
                 raise ValueError(f"{name} must be >= 1, got {value}")
         if self.pck_points < 2:
             raise ValueError(f"pck_points must be >= 2, got {self.pck_points}")
+        if self.spectral_k < 0 or 0 < self.spectral_k < 4:
+            raise ValueError(f"spectral_k must be 0 (off) or >= 4, got {self.spectral_k}")
         if self.adapt_steps < 0 or not self.adapt_lr > 0:
             raise ValueError(f"adapt_steps must be >= 0 and adapt_lr > 0, got {self.adapt_steps}, {self.adapt_lr}")
 
@@ -201,34 +209,46 @@ def _entry(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: np.n
     }
 
 
-def _geodesic(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: np.ndarray, method: str):
-    """Per method: normalized geodesic errors (R,) of the nearest-vertex map; None for a point cloud."""
+def _geodesic(item: dict, deformed: dict[str, np.ndarray], gs: np.ndarray, gt: np.ndarray, method: str,
+              maps: dict[str, np.ndarray] | None = None):
+    """Per method: normalized geodesic errors (R,) of its map (`maps`) or of the nearest-vertex map of its
+    deformed source; None for a point cloud."""
     tgt = item["prepared"]
     if len(tgt.faces) == 0:
         return None, None
     if item["solver"] is None:
         item["solver"] = (GeodesicSolver(tgt.verts, tgt.faces, method), np.sqrt(mesh_area(tgt.verts, tgt.faces)))
     solver, root_area = item["solver"]
-    maps = np.stack([nearest_target_vertex(d[gs], tgt.verts) for d in deformed.values()])
-    errors = solver.pair_distances(gt, maps) / root_area
+    maps = maps or {}
+    rows = np.stack([maps[who][gs] if who in maps else nearest_target_vertex(d[gs], tgt.verts)
+                     for who, d in deformed.items()])
+    errors = solver.pair_distances(gt, rows) / root_area
     return dict(zip(deformed, errors)), solver.method
 
 
-def methods_of(adapt_steps: int) -> tuple[str, ...]:
-    """The evaluated methods: identity, model and, with adaptation steps, adapted."""
-    return ("identity", "model", "adapted") if adapt_steps else ("identity", "model")
+def methods_of(adapt_steps: int, spectral_k: int = 0) -> tuple[str, ...]:
+    """The evaluated methods: identity, model, with adaptation steps adapted, with spectral_k default_route."""
+    return ("identity", "model") + (("adapted",) if adapt_steps else ()) + (("default_route",) if spectral_k else ())
 
 
-def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict, options: EvaluationOptions) -> dict:
-    """Full-resolution deformed source of every method for one (source, target) cache entry pair."""
-    deformed = {"identity": identity_deformed(a["prepared"], b["prepared"]),
-                "model": predict_pair(model, a["prepared"], b["prepared"], a["anchors"])[0]}
+def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict,
+             options: EvaluationOptions) -> tuple[dict, dict]:
+    """Full-resolution deformed source of every method for one (source, target) cache entry pair, and the maps
+    of the methods that have their own (not the nearest vertex of their deformed source)."""
+    model_deformed, output = predict_pair(model, a["prepared"], b["prepared"], a["anchors"])
+    deformed = {"identity": identity_deformed(a["prepared"], b["prepared"]), "model": model_deformed}
+    maps = {}
     if options.adapt_steps:
         device = next(model.parameters()).device
         src, tgt = a["prepared"].prepared.to(device), b["prepared"].prepared.to(device)
         adapted = adapt_network(model, src, tgt, config.losses, steps=options.adapt_steps, lr=options.adapt_lr)
         deformed["adapted"] = predict_pair(adapted.model, a["prepared"], b["prepared"], a["anchors"])[0]
-    return deformed
+    if options.spectral_k:
+        transforms = NodeTransforms(*(t.detach().cpu() for t in output.transforms_st))
+        route = refine_route(a["prepared"], b["prepared"], model_deformed, transforms,
+                             MatchOptions(spectral_k=options.spectral_k, picture=False))
+        deformed["default_route"], maps["default_route"] = route.deformed, route.correspondence
+    return deformed, maps
 
 
 def _finite_mean(values: list[float | None]) -> float | None:
@@ -266,7 +286,7 @@ def evaluate_model(
         others = sorted(int(j) for j in rng.choice(others, size=max_targets, replace=False))
     cache = _ShapeCache(dataset, config.geometry, options.seed)
     thresholds = np.linspace(0.0, PCK_MAX, options.pck_points)
-    methods = methods_of(options.adapt_steps)
+    methods = methods_of(options.adapt_steps, options.spectral_k)
     pck_sums = {who: np.zeros_like(thresholds) for who in methods}
     geodesic_method = None
     correspondence, reconstruction = [], []
@@ -284,12 +304,12 @@ def evaluate_model(
         if a["anchors"] is None:
             a["anchors"] = source_anchors(a["prepared"], config.geometry)
         t1 = time.perf_counter()
-        deformed = _predict(model, config, a, b, options)
+        deformed, maps = _predict(model, config, a, b, options)
         t2 = time.perf_counter()
         entry = _entry(b, deformed, gs, gt)
         t3 = time.perf_counter()
         if options.geodesic != "none":
-            errors, geodesic_method = _geodesic(b, deformed, gs, gt, options.geodesic)
+            errors, geodesic_method = _geodesic(b, deformed, gs, gt, options.geodesic, maps)
             for who in deformed:
                 mean = None if errors is None else _finite_mean(list(errors[who]))
                 entry[who]["geo"] = None if mean is None else CM * mean
@@ -311,7 +331,7 @@ def evaluate_model(
         if a["anchors"] is None:
             a["anchors"] = source_anchors(a["prepared"], config.geometry)
         t1 = time.perf_counter()
-        deformed = _predict(model, config, a, b, options)
+        deformed, _ = _predict(model, config, a, b, options)
         t2 = time.perf_counter()
         tgt = b["prepared"].verts
         entry = {who: {"R_Gt": CM * deformation_error(d, tgt, gs, gt), "R_Ch": CM * chamfer_error(d, tgt)}

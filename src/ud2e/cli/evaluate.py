@@ -27,6 +27,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--adapt", type=int, default=0, metavar="N",
                    help="also evaluate the model fine-tuned on each pair for N steps (as ud2e match --adapt; 0: off)")
     p.add_argument("--adapt-lr", type=float, default=1e-3, help="learning rate of --adapt")
+    p.add_argument("--route", choices=("network", "both"), default="network",
+                   help="network: the network's deformation (the paper's route, as ud2e match --network-only); "
+                        "both: also ud2e match's default route (anchored ZoomOut + refit) as method "
+                        "default_route, about 2 s more a pair")
     p.add_argument("-o", "--out", required=True,
                    help="output folder: metrics.json, metrics.md, pck.png (it must not exist or be empty)")
     p.add_argument("--overwrite", action="store_true",
@@ -43,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ud2e.data.spec import open_dataset
     from ud2e.evaluate import EvaluationOptions, evaluate_checkpoint, methods_of, write_report
-    from ud2e.match import default_checkpoint
+    from ud2e.match import MatchOptions, default_checkpoint
     from ud2e.outputs import check_output_folder, output_errors
 
     set_threads(args.threads)
@@ -53,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     options = EvaluationOptions(
         pairs=args.pairs, max_pairs=args.max_pairs, seed=args.seed, template_index=args.template_index,
         max_targets=args.max_targets, geodesic=args.geodesic, adapt_steps=args.adapt, adapt_lr=args.adapt_lr,
+        spectral_k=MatchOptions().spectral_k if args.route == "both" else 0,
     )
     try:
         options.validate()
@@ -67,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     with output_errors(args.out):
         paths = write_report(report, args.out)
     means, seconds = report["means"], report["seconds"]
-    for who in methods_of(options.adapt_steps):
+    for who in methods_of(options.adapt_steps, options.spectral_k):
         m = means[who]
         cells = ", ".join(f"{k} {m[k]:.3f}" if m[k] is not None else f"{k} n/a" for k in m)
         print(f"{who}: {cells}")
