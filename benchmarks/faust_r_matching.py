@@ -71,6 +71,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--spectral", type=int, default=0, help="K of an extra `--spectral K` ud2e row (0: none)")
+    parser.add_argument("--turns", type=int, default=1, help="N of an extra `--turns N` ud2e row (1: none)")
     parser.add_argument("--skip-pyfm", action="store_true", help="leave out the WKS + ZoomOut row")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
     args = parser.parse_args()
@@ -85,6 +86,8 @@ def main() -> None:
                 "ud2e (default route)": MatchOptions(picture=False)}
     if args.spectral > 0:
         variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
+    if args.turns > 1:
+        variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns)
     data = FaustRemeshed(FAUST_R)
     pairs = sample_pairs(len(data), args.pairs, args.seed)
     results: dict[str, list[tuple[float, float]]] = {}
