@@ -32,10 +32,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-import scipy.sparse
 import torch
 import trimesh
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ud2e.adapt import adapt_network
@@ -46,7 +44,7 @@ from ud2e.deform.fit import fit_to_goals
 from ud2e.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.maps import carry_attributes
 from ud2e.match_inputs import MeshInput, load_input
-from ud2e.mesh.checks import orientation_warnings
+from ud2e.mesh.checks import largest_component_share, orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
 from ud2e.mesh.decimate import Decimation
 from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame, yaw_rotation
@@ -62,7 +60,7 @@ __all__ = ["MatchOptions", "MatchResult", "Matcher", "RouteOutcome", "default_ch
 REPORT_FORMAT = "ud2e-match-v2"
 DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
 WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
-DEFAULT_SPECTRAL_K = 70  # the default route: 4.9 s whole command on 2 threads for 7k-vertex bodies (README)
+DEFAULT_SPECTRAL_K = 70  # the default route's eigenfunctions: about 5 s a 7k-vertex pair on 2 threads (README)
 DEFAULT_SPECTRAL_SAMPLES = 1000
 
 
@@ -463,9 +461,9 @@ class Matcher:
             if options.spectral_k > 0:
                 route = refine_route(src, tgt, deformed, None, options, tgt_scale=tgt_scale)
                 timings["spectral"] += route.seconds["spectral"]
-        correspondence = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
-        refined_t2s = None
-        if route is not None:
+        if route is None:
+            correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
+        else:
             deformed, correspondence, refined_t2s = route.deformed, route.correspondence, route.target_to_source
             report.update(route.report)
             warnings += route.warnings
@@ -596,7 +594,7 @@ def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndar
     between the decimated meshes, and then `source_rows` is ignored); what the report says about it. Positions
     in the network's frame."""
     for role, shape in (("source", src), ("target", tgt)):
-        share = _largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
+        share = largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
         if share < SPECTRAL_CONNECTED:
             raise ValueError(f"spectral refinement failed: the {role} is not one connected surface (its largest "
                              f"piece holds {100 * share:.1f}% of the decimated vertices)")
@@ -642,16 +640,6 @@ def _score_orientation(info: dict, src: PreparedShape, tgt: PreparedShape, final
 def _representatives(src: PreparedShape) -> np.ndarray:
     """The full-resolution vertex nearest to every decimated vertex of a prepared shape."""
     return cKDTree(src.verts).query(src.decimation.verts)[1].astype(np.int64)
-
-
-def _largest_component_share(faces: np.ndarray, num_verts: int) -> float:
-    """Share of the vertices in the largest edge-connected piece (1.0 for a point cloud: no faces)."""
-    if len(faces) == 0:
-        return 1.0
-    rows, cols = faces[:, [0, 1, 2]].ravel(), faces[:, [1, 2, 0]].ravel()
-    adjacency = scipy.sparse.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(num_verts, num_verts))
-    _, labels = connected_components(adjacency, directed=False)
-    return float(np.bincount(labels).max() / num_verts)
 
 
 def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, at_rows: np.ndarray,

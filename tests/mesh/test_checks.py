@@ -3,7 +3,7 @@
 import numpy as np
 import trimesh
 
-from ud2e.mesh.checks import MANY_COMPONENTS, component_warnings, orientation_warnings
+from ud2e.mesh.checks import MANY_COMPONENTS, component_warnings, largest_component_share, orientation_warnings
 
 
 def _body():
@@ -50,3 +50,13 @@ def test_tiny_debris_is_ignored_and_a_soup_is_named():
                                                                                        len(verts) + 2]]]), "s") == []
     soup = component_warnings(verts[faces].reshape(-1, 3), np.arange(faces.size).reshape(-1, 3), "soup")
     assert len(faces) > MANY_COMPONENTS and len(soup) == 1 and "triangle soup" in soup[0]
+
+
+def test_largest_component_share_counts_the_vertices_of_the_largest_piece():
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    faces, n = np.asarray(sphere.faces), len(sphere.vertices)
+    assert largest_component_share(faces, n) == 1.0
+    assert largest_component_share(np.vstack([faces, faces + n]), 2 * n) == 0.5  # two equal spheres
+    soup = np.arange(3 * len(faces)).reshape(-1, 3)
+    assert largest_component_share(soup, soup.size) == 3 / soup.size
+    assert largest_component_share(np.zeros((0, 3), dtype=np.int64), 5) == 1.0  # a point cloud

@@ -25,7 +25,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ud2e.mesh.closest import closest_points_on_mesh
 
-__all__ = ["component_warnings", "orientation_warnings"]
+__all__ = ["component_warnings", "largest_component_share", "orientation_warnings"]
 
 MANY_COMPONENTS = 20
 STRAY_SHARE = 0.005
@@ -43,6 +43,15 @@ def _labels(faces: np.ndarray, num_verts: int) -> tuple[np.ndarray, np.ndarray]:
     _, labels = connected_components(adjacency, directed=False)
     used = np.unique(faces.ravel())
     return labels[used], used
+
+
+def largest_component_share(faces: Int[np.ndarray, "F 3"], num_verts: int) -> float:
+    """Share of the vertices used by faces that lie in the largest edge-connected piece (1.0 without faces)."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return 1.0
+    labels, _ = _labels(faces, num_verts)
+    return float(np.bincount(labels).max() / len(labels))
 
 
 def component_warnings(
