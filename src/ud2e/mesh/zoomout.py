@@ -102,9 +102,7 @@ def zoomout(phi_source: Float[np.ndarray, "V K"], phi_target: Float[np.ndarray, 
         raise ValueError(f"the bases differ in size: {phi_source.shape[1]} and {phi_target.shape[1]}")
     if not 1 <= k_start <= total or step < 1:
         raise ValueError(f"need 1 <= k_start <= {total} and step >= 1, got k_start={k_start}, step={step}")
-    if anchor is not None and (len(anchor[0]) != len(phi_source) or len(anchor[1]) != len(phi_target)):
-        raise ValueError(f"anchor features need {len(phi_source)} source and {len(phi_target)} target rows, got "
-                         f"{len(anchor[0])} and {len(anchor[1])}")
+    _check_anchor(anchor, len(phi_source), len(phi_target))
     sizes = list(range(k_start, total, step)) + [total]
     # One BLAS for the whole loop: numpy's and torch's thread pools, interleaved, measured 3x slower on 2 cores.
     phi_s, phi_t = _tensor(phi_source), _tensor(phi_target)
@@ -131,13 +129,17 @@ def _nearest(queries: torch.Tensor, points: torch.Tensor, chunk: int = 2048) -> 
     return torch.cat(out) if out else torch.zeros(0, dtype=torch.int64)
 
 
-def _embeddings(source: np.ndarray | torch.Tensor, target: np.ndarray | torch.Tensor,
-                anchor: tuple | None) -> tuple:
+def _check_anchor(anchor: tuple | None, num_source: int, num_target: int) -> None:
+    if anchor is not None and (len(anchor[0]) != num_source or len(anchor[1]) != num_target):
+        raise ValueError(f"anchor features need {num_source} source and {num_target} target rows, got "
+                         f"{len(anchor[0])} and {len(anchor[1])}")
+
+
+def _embeddings(source: torch.Tensor, target: torch.Tensor, anchor: tuple | None) -> tuple:
     """Source and target rows of a nearest-row query, with the anchor features appended."""
     if anchor is None:
         return source, target
-    join = torch.hstack if isinstance(source, torch.Tensor) else np.hstack
-    return join([source, anchor[0]]), join([target, anchor[1]])
+    return torch.hstack([source, anchor[0]]), torch.hstack([target, anchor[1]])
 
 
 def refine_map_spectrally(
@@ -239,9 +241,7 @@ def read_map(phi_source: Float[np.ndarray, "V k"], phi_target: Float[np.ndarray,
     """The pointwise maps a functional map gives at full resolution: (source -> target (V,), or (R,) at
     `source_rows`; target -> source (W,) or None), each vertex to the nearest row of the other shape in the
     target's basis, joined by the anchor's features (`anchor_features`) when given."""
-    if anchor is not None and (len(anchor[0]) != len(phi_source) or len(anchor[1]) != len(phi_target)):
-        raise ValueError(f"the anchor must have {len(phi_source)} source and {len(phi_target)} target rows, got "
-                         f"{len(anchor[0])} and {len(anchor[1])}")
+    _check_anchor(anchor, len(phi_source), len(phi_target))
     tensors = None if anchor is None else (_tensor(anchor[0]), _tensor(anchor[1]))
     # The source embedded in the target's basis.
     mapped_source, target = _embeddings(_tensor(phi_source) @ _tensor(fmap).T, _tensor(phi_target), tensors)
