@@ -26,7 +26,7 @@ import torch
 from jaxtyping import Float, Int
 
 from ud2e.deform.assignment import Anchors
-from ud2e.deform.embedded import NodeTransforms
+from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 
 __all__ = ["FitResult", "fit_to_goals"]
 
@@ -99,11 +99,13 @@ def fit_to_goals(
     edge_offset = nodes[dst] - nodes[src]  # g_k - g_j
     local = verts[:, None, :] - nodes[index]  # (V, K, 3): v_i - g_j for each control node j
 
-    def deform(rot, trans):
-        carried = np.einsum("vkab,vkb->vka", rot[index], local) + (nodes + trans)[index]
-        return np.einsum("vk,vka->va", weight, carried)
+    verts_t, nodes_t = torch.from_numpy(verts), torch.from_numpy(nodes)
 
-    def arap(rot, trans):
+    def deform(rot, trans):  # eq. 1, as everywhere else
+        return apply_embedded_deformation(verts_t, nodes_t, torch.from_numpy(rot), torch.from_numpy(trans),
+                                          anchors).numpy()
+
+    def arap(rot, trans):  # eq. 2's mean residual norm (`ud2e.losses.arap` lies downstream of this package)
         residual = np.einsum("eab,eb->ea", rot[src], edge_offset) - edge_offset + trans[src] - trans[dst]
         return float(np.linalg.norm(residual, axis=1).mean())
 
