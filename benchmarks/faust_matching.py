@@ -48,7 +48,7 @@ from scipy.spatial import cKDTree
 
 from ud2e.data.datasets import FaustRegistrations
 from ud2e.data.pairs import sample_pairs
-from ud2e.geodesic import normalized_pair_distances
+from ud2e.mesh.geodesic import normalized_pair_distances
 
 FAUST = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust"
 ICP_ITERATIONS = 50
@@ -150,7 +150,7 @@ def main() -> None:
     pairs = sample_pairs(len(data), args.pairs, args.seed, subjects=subjects, kind="inter")
     matcher = variants = None
     if not args.baselines_only:
-        from ud2e.match import Matcher, MatchOptions, default_checkpoint
+        from ud2e.match.matcher import Matcher, MatchOptions, default_checkpoint
 
         matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
         variants = {"ud2e --network-only": MatchOptions(picture=False, spectral_k=0),

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from ud2e.data.datasets import FaustRemeshed
 from ud2e.data.pairs import sample_pairs
-from ud2e.geodesic import normalized_pair_distances
+from ud2e.mesh.geodesic import normalized_pair_distances
 
 FAUST_R = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust_r"
 LIMB_SWAP = 20.0  # a pair above this error has swapped or lost a limb
@@ -78,7 +78,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     if not FAUST_R.exists():
         raise SystemExit(f"{FAUST_R} is absent: this benchmark needs FAUST_r")
-    from ud2e.match import Matcher, MatchOptions, default_checkpoint
+    from ud2e.match.matcher import Matcher, MatchOptions, default_checkpoint
 
     matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
     # FAUST_r is about 1 unit tall: the default units ("auto") bring each shape to the network's human size.

@@ -25,13 +25,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ud2e.checkpoint import load_checkpoint
+from ud2e.core.checkpoint import load_checkpoint
 from ud2e.config import GeometryConfig, LossWeights, ModelConfig, RunConfig, TrainConfig
 from ud2e.data.posed import ShapeList, one_person_poses
-from ud2e.inference import predict_pair, prepare_shape
-from ud2e.metrics import deformation_error
+from ud2e.core.inference import predict_pair, prepare_shape
+from ud2e.core.metrics import deformation_error
 from ud2e.nn.model import UD2ENet
-from ud2e.train import train
+from ud2e.train.loop import train
 
 MODEL = ModelConfig(channels=(16, 16, 32, 32), global_dim=64, canonical_dim=10, intrinsic_hidden=32,
                     extrinsic_hidden=(32, 32), decoder_channels=32, head_hidden=32, aligned_ei_ae=True)

@@ -27,10 +27,10 @@ import numpy as np
 import torch
 
 from ud2e.config import load_config
-from ud2e.inference import full_resolution_source_anchors, prepare_shape, deform_full_resolution
+from ud2e.core.inference import full_resolution_source_anchors, prepare_shape, deform_full_resolution
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.nn.model import UD2ENet, count_parameters
-from ud2e.objective import compute_objective
+from ud2e.core.objective import compute_objective
 
 FAUST = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust" / "registrations"
 

@@ -3,7 +3,7 @@
     python scripts/bundle_model.py RUN_DIR [--out src/ud2e/assets/ud2e_synth_cpu.pt]
 
 The optimizer state and RNG states are dropped (they only serve `--resume`); the result loads with
-`ud2e.checkpoint.load_checkpoint` like any checkpoint. The model card (docs/MODEL_CARD.md) records the
+`ud2e.core.checkpoint.load_checkpoint` like any checkpoint. The model card (docs/MODEL_CARD.md) records the
 command, data, steps and the evaluation of the bundled file.
 """
 
@@ -13,7 +13,7 @@ import argparse
 import hashlib
 from pathlib import Path
 
-from ud2e.checkpoint import load_checkpoint, save_checkpoint
+from ud2e.core.checkpoint import load_checkpoint, save_checkpoint
 from ud2e.nn.model import UD2ENet, count_parameters
 
 ASSETS = Path(__file__).resolve().parents[1] / "src" / "ud2e" / "assets"

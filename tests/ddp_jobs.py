@@ -6,7 +6,7 @@ Started by tests/test_distributed.py from the repository root as
 
 JOBS.json is a list of runs, done in order in one gloo process group (one launch costs far more than a tiny
 run): each job has "config" (a RunConfig file), "data" and "val" (dataset specs), "out" (the run directory),
-"dump" (a folder) and optionally "until" and "resume" (as `ud2e.train.train` takes them). Every rank saves
+"dump" (a folder) and optionally "until" and "resume" (as `ud2e.train.loop.train` takes them). Every rank saves
 `dump/rank<RANK>.pt` with its final weights and the run's summary.
 """
 
@@ -23,7 +23,7 @@ import torch.distributed as dist
 def run_jobs(jobs_path: str) -> None:
     from ud2e.config import load_config
     from ud2e.data.spec import open_dataset
-    from ud2e.train import train
+    from ud2e.train.loop import train
 
     torch.set_num_threads(1)
     dist.init_process_group(backend="gloo")  # train() joins a group it finds and leaves it open

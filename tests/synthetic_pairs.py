@@ -40,7 +40,7 @@ def body_dataset(n: int = 6, **kwargs) -> ShapeList:
 
 def model_weights(run_dir: str | Path) -> dict[str, torch.Tensor]:
     """The network state (parameters and buffers) in a run's checkpoint."""
-    from ud2e.checkpoint import load_checkpoint
+    from ud2e.core.checkpoint import load_checkpoint
 
     return load_checkpoint(Path(run_dir) / "checkpoint.pt")["model"]
 
@@ -52,7 +52,7 @@ def assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) 
 
 
 def distributed_main(config_path: str, data: str, val_data: str, out_dir: str, dump_dir: str) -> None:
-    """One rank of a DDP run of `ud2e.train.train` (started by torchrun); saves its final weights and summary.
+    """One rank of a DDP run of `ud2e.train.loop.train` (started by torchrun); saves its final weights and summary.
 
     Run as `python -m torch.distributed.run --nproc_per_node 2 -m tests.synthetic_pairs ARGS` from the
     repository root by tests/test_distributed.py: every rank writes `dump_dir/rank<RANK>.pt`.
@@ -61,7 +61,7 @@ def distributed_main(config_path: str, data: str, val_data: str, out_dir: str, d
 
     from ud2e.config import load_config
     from ud2e.data.spec import open_dataset
-    from ud2e.train import train
+    from ud2e.train.loop import train
 
     torch.set_num_threads(1)
     weights: dict[str, torch.Tensor] = {}
@@ -88,7 +88,7 @@ def match_config(decimate_to: int = 300) -> RunConfig:
 def deformed_source(model, src, tgt) -> np.ndarray:
     """The full-resolution source of a pair of `PreparedShape`s deformed onto the target by `model` (one
     direction), or only centred on the target when `model` is None (the identity baseline)."""
-    from ud2e.inference import deform_full_resolution, full_resolution_source_anchors
+    from ud2e.core.inference import deform_full_resolution, full_resolution_source_anchors
 
     if model is None:
         return src.verts - src.center + tgt.center

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import trimesh
 
-import ud2e.inference
+import ud2e.core.inference
 from ud2e.cli import main
 from ud2e.config import GeometryConfig
-from ud2e.inference import prepare_shape
+from ud2e.core.inference import prepare_shape
 
 
 @pytest.mark.slow
@@ -32,13 +32,13 @@ def test_synth_prints_its_summary_and_nothing_else(tmp_path):
 
 def test_a_decimation_warning_is_reported_not_printed(monkeypatch):
     """Before: a raw RuntimeWarning with a source line of inference.py reached the console on remeshed targets."""
-    real = ud2e.inference.decimate_mesh
+    real = ud2e.core.inference.decimate_mesh
 
     def noisy(*args, **kwargs):
         warnings.warn("decimation left a non-manifold edge; returning it anyway", RuntimeWarning, stacklevel=2)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(ud2e.inference, "decimate_mesh", noisy)
+    monkeypatch.setattr(ud2e.core.inference, "decimate_mesh", noisy)
     sphere = trimesh.creation.icosphere(subdivisions=3)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any warning escaping prepare_shape fails the test

@@ -7,7 +7,7 @@ import pytest
 import torch
 import trimesh
 
-from ud2e.checkpoint import save_checkpoint
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
 from ud2e.config import GeometryConfig, ModelConfig, RunConfig
 from ud2e.mesh.io import load_mesh, save_mesh
@@ -195,14 +195,14 @@ def test_transfer_and_interpolate_bad_input_exit_2(files, tmp_path, capsys):
 
 
 def test_default_checkpoint_is_used_or_required(files, tmp_path, capsys, monkeypatch):
-    import ud2e.match
+    import ud2e.match.matcher
 
     root, ckpt = files
     good = root / "query.ply"
-    monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: tmp_path / "not_bundled.pt")
+    monkeypatch.setattr(ud2e.match.matcher, "default_checkpoint", lambda: tmp_path / "not_bundled.pt")
     assert run_cli("transfer", good, good, good, "-o", tmp_path / "a") == 2
     assert "pass --checkpoint" in one_error_line(capsys, "transfer")
-    monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: ckpt)
+    monkeypatch.setattr(ud2e.match.matcher, "default_checkpoint", lambda: ckpt)
     assert run_cli("transfer", good, good, good, "-o", tmp_path / "b") == 0
     assert (tmp_path / "b" / "B1.ply").is_file()
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 import trimesh
 
-from ud2e.checkpoint import save_checkpoint
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
 from ud2e.config import GeometryConfig, ModelConfig, RunConfig
 from ud2e.mesh.io import save_mesh
@@ -70,9 +70,9 @@ def test_synthetic_outputs_and_identity_known_answer(data, capsys):
 
 def test_max_pairs_bounds_the_reconstructions_too_and_the_bundled_model_is_the_default(data, capsys, monkeypatch):
     """Before, --max-pairs 1 still reconstructed every other shape (79 on FAUST), and --checkpoint was required."""
-    import ud2e.match
+    import ud2e.match.matcher
 
-    monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: data / "tiny.pt")  # stands in for the bundled one
+    monkeypatch.setattr(ud2e.match.matcher, "default_checkpoint", lambda: data / "tiny.pt")  # stands in for the bundled one
     out_dir = data / "out_bounded"
     code, out, err = _run(capsys, "--data", data / "synth", "--max-pairs", 1, "--geodesic", "none", "-o", out_dir)
     assert code == 0, err

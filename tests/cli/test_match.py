@@ -8,7 +8,7 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from ud2e.checkpoint import save_checkpoint
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.io import load_mesh, save_mesh
@@ -280,9 +280,9 @@ def test_bad_input_exits_2_with_one_line_and_keeps_earlier_results(data, tmp_pat
     elif case == "corrupt_checkpoint":
         checkpoint = ["--checkpoint", root / "corrupt.pt"]
     elif case == "no_bundled_checkpoint":
-        import ud2e.match
+        import ud2e.match.matcher
 
-        monkeypatch.setattr(ud2e.match, "default_checkpoint", lambda: tmp_path / "assets" / "ud2e_synth_cpu.pt")
+        monkeypatch.setattr(ud2e.match.matcher, "default_checkpoint", lambda: tmp_path / "assets" / "ud2e_synth_cpu.pt")
         checkpoint = []
     elif case == "malformed_pairs":
         pairs.write_text(f"# header\n{good[0]} {good[1]}\n{good[0]} {good[1]} extra\n")

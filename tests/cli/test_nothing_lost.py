@@ -14,9 +14,9 @@ import pytest
 import torch
 import trimesh
 
-import ud2e.match
+import ud2e.match.matcher
 import ud2e.outputs
-from ud2e.checkpoint import save_checkpoint
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
 from ud2e.mesh.io import save_mesh
 from ud2e.nn.model import UD2ENet
@@ -60,7 +60,7 @@ def no_model(monkeypatch):
     def refuse(*args, **kwargs):
         raise AssertionError("the model was loaded before the output location was checked")
 
-    monkeypatch.setattr(ud2e.match.Matcher, "from_checkpoint", classmethod(refuse))
+    monkeypatch.setattr(ud2e.match.matcher.Matcher, "from_checkpoint", classmethod(refuse))
 
 
 def test_a_rerun_into_an_earlier_result_is_refused_and_overwrite_keeps_the_users_files(data, tmp_path, capsys,
@@ -173,7 +173,7 @@ def _index(out):
 def test_an_interrupted_batch_is_resumed_by_running_it_again(data, tmp_path, capsys, monkeypatch):
     pairs = _pairs(tmp_path, data, [("a.ply", "b.ply"), ("b.ply", "c.ply"), ("c.ply", "a.ply")])
     out = tmp_path / "out"
-    real = ud2e.match.Matcher.match
+    real = ud2e.match.matcher.Matcher.match
     calls = []
 
     def interrupted(self, *args, **kwargs):
@@ -182,14 +182,14 @@ def test_an_interrupted_batch_is_resumed_by_running_it_again(data, tmp_path, cap
             raise KeyboardInterrupt
         return real(self, *args, **kwargs)
 
-    monkeypatch.setattr(ud2e.match.Matcher, "match", interrupted)
+    monkeypatch.setattr(ud2e.match.matcher.Matcher, "match", interrupted)
     code, _, err = _run(capsys, data, "--pairs", pairs, "-o", out, pair=False)
     assert code == 130 and err == ["ud2e match: interrupted"]
     assert [row[-1] for row in _index(out)] == ["matched", "interrupted", "pending"]
     assert sorted(p.name for p in out.iterdir()) == ["0000", "index.tsv"]
     first = _snapshot(out / "0000")
 
-    monkeypatch.setattr(ud2e.match.Matcher, "match", real)
+    monkeypatch.setattr(ud2e.match.matcher.Matcher, "match", real)
     code, stdout, err = _run(capsys, data, "--pairs", pairs, "-o", out, pair=False)
     assert (code, err) == (0, [])
     assert "0000: done earlier, skipped" in stdout and "3 of 3 pairs matched (1 done earlier)" in stdout
@@ -211,7 +211,7 @@ def test_another_batch_into_the_same_folder_is_refused_before_any_work(data, tmp
     def refuse(*args, **kwargs):
         raise AssertionError("the model was loaded before the batch was checked")
 
-    monkeypatch.setattr(ud2e.match.Matcher, "from_checkpoint", classmethod(refuse))
+    monkeypatch.setattr(ud2e.match.matcher.Matcher, "from_checkpoint", classmethod(refuse))
     code, _, err = _run(capsys, data, "--pairs", other, "-o", out, pair=False)
     assert code == 2 and len(err) == 1 and "0000" in err[0] and "--overwrite" in err[0]
     assert _snapshot(out) == before

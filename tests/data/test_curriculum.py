@@ -7,7 +7,7 @@ import torch
 from tests.synthetic_pairs import body_dataset
 from ud2e.config import GeometryConfig
 from ud2e.data.curriculum import PairCurriculum, distance_field_descriptor, nearest_shapes
-from ud2e.data.pair_stream import PairStream
+from ud2e.train.pair_stream import PairStream
 
 
 def test_descriptor_is_the_distance_from_the_probes_to_the_nearest_vertex():
@@ -54,7 +54,7 @@ def test_the_stream_draws_near_pairs_first_and_is_unchanged_after():
             assert t == neighbours[s, 0]  # the nearest shape
     assert all(near.pair(i) == plain.pair(i) for i in range(100, 130))
     # The nearest shape is nearer in Chamfer than a typical other shape.
-    from ud2e.metrics import chamfer_error
+    from ud2e.core.metrics import chamfer_error
 
     chamfer = lambda a, b: chamfer_error(near.mesh(int(a))[0], near.mesh(int(b))[0])  # noqa: E731
     nearest = np.mean([chamfer(s, neighbours[s, 0]) for s in range(8)])

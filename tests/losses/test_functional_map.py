@@ -18,7 +18,7 @@ from ud2e.losses.functional_map import (
     soft_map,
 )
 from ud2e.mesh.spectral import laplace_beltrami_basis
-from ud2e.prepare import spectral_samples
+from ud2e.core.prepare import spectral_samples
 
 
 def test_soft_map_by_hand():

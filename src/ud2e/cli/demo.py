@@ -18,7 +18,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ud2e.demo import run_demo
+    from ud2e.match.demo import run_demo
 
     set_threads(args.threads)
     for line in run_demo(Path(args.out), overwrite=args.overwrite):

@@ -27,7 +27,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ud2e.apps import blend_weights, global_embedding, interpolate, prepare_mesh
+    from ud2e.apps.latent import blend_weights, global_embedding, interpolate, prepare_mesh
     from ud2e.mesh.io import save_mesh
     from ud2e.outputs import output_errors
     from ud2e.viz.render import Panel, position_colors, render_panels

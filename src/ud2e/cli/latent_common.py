@@ -44,7 +44,7 @@ def resolve_checkpoint(value: str | None) -> Path:
     """The checkpoint a command uses: --checkpoint, else the bundled default when it exists."""
     if value is not None:
         return Path(value)
-    from ud2e.match import default_checkpoint
+    from ud2e.match.matcher import default_checkpoint
 
     path = Path(default_checkpoint())
     if not path.is_file():
@@ -54,7 +54,7 @@ def resolve_checkpoint(value: str | None) -> Path:
 
 def open_model(args: argparse.Namespace):
     """(model, config, checkpoint path) from the common arguments."""
-    from ud2e.apps import load_model
+    from ud2e.apps.latent import load_model
 
     set_threads(args.threads)
     path = resolve_checkpoint(args.checkpoint)
@@ -74,7 +74,7 @@ def read_mesh(path: str):
 
 def network_scale(verts) -> float:
     """Factor to the network's units (human size in metres), as `ud2e match` picks it; 1 for meshes in metres."""
-    from ud2e.match import human_scale
+    from ud2e.match.matcher import human_scale
 
     return human_scale(verts)
 

@@ -5,7 +5,7 @@
                [--quiet]
     ud2e match --pairs PAIRS.txt -o OUT ...
 
-One pair writes its result folder at OUT (`ud2e.match_files`); OUT must not exist or be empty, unless
+One pair writes its result folder at OUT (`ud2e.match.files`); OUT must not exist or be empty, unless
 --overwrite (which replaces only ud2e's own files there). A pairs file writes OUT/0000, OUT/0001, ... with
 the model loaded once, resumably (`ud2e.cli.match_batch`). The output location is checked before any work.
 Warnings (a worse Chamfer than the start, a degenerate map, loose or stray parts, a body that is not
@@ -95,7 +95,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def _options(args: argparse.Namespace):
-    from ud2e.match import MatchOptions
+    from ud2e.match.matcher import MatchOptions
 
     for name, value in (("--adapt", args.adapt), ("--latent-steps", args.latent_steps), ("--refine", args.refine)):
         if value < 0:
@@ -147,7 +147,7 @@ def _summary(folder: Path, report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ud2e.match import Matcher, default_checkpoint
+    from ud2e.match.matcher import Matcher, default_checkpoint
     from ud2e.outputs import check_output_folder
 
     set_threads(args.threads)

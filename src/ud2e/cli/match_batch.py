@@ -78,7 +78,7 @@ def _comparable(options: dict) -> dict:
 
 
 def _same_job(report: dict, job: PairJob, options, checkpoint: Path) -> bool:
-    from ud2e.match import MatchOptions
+    from ud2e.match.matcher import MatchOptions
 
     mine = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()}
     theirs = {**asdict(MatchOptions()), **report.get("options", {})}
@@ -95,7 +95,7 @@ def plan_batch(out: Path, pairs: list[tuple[Path, Path, int]], options, checkpoi
         OutputError: OUT cannot be written, holds files that are no ud2e batch, or a pair's folder holds
             something other than that pair's result (without `overwrite`).
     """
-    from ud2e.match_files import earlier_report
+    from ud2e.match.files import earlier_report
 
     check_output_folder(out, overwrite=True, option="-o")
     if out.is_dir() and not overwrite and not (out / INDEX_NAME).is_file() and any(out.iterdir()):

@@ -48,7 +48,7 @@ def _embed_candidates(model, config, dataset, args) -> tuple[list[int], list[str
     """Global features of every candidate that can be read and prepared; the others are skipped and listed."""
     from tqdm import tqdm
 
-    from ud2e.apps import global_embedding, prepare_mesh
+    from ud2e.apps.latent import global_embedding, prepare_mesh
     from ud2e.mesh.validate import validate_mesh
 
     indices, names, rows, skipped = [], [], [], []
@@ -109,7 +109,7 @@ def _shape_mesh(shape, dataset):
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from ud2e.apps import global_embedding, prepare_mesh, rank_by_similarity
+    from ud2e.apps.latent import global_embedding, prepare_mesh, rank_by_similarity
     from ud2e.data.spec import open_dataset
     from ud2e.outputs import output_errors
     from ud2e.viz.render import Panel, position_colors, render_panels

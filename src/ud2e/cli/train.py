@@ -3,7 +3,7 @@
     ud2e train --config NAME_OR_FILE --data SPEC --out RUN_DIR [--steps N] [--resume | --init CKPT]
 
 Prints the model's parameter count at the start, draws a progress bar with the loss terms, and writes the
-run directory described in ud2e.train. `--resume` continues RUN_DIR exactly where its checkpoint left off,
+run directory described in ud2e.train.loop. `--resume` continues RUN_DIR exactly where its checkpoint left off,
 with the run's own configuration (only `--steps` and `--workers` may change). `--init CKPT` starts a new run
 from a checkpoint's weights (the bundled model included), with a fresh optimizer and the given config.
 """
@@ -53,7 +53,7 @@ def _check_same_run(config, out) -> None:
     import dataclasses
     from pathlib import Path
 
-    from ud2e.checkpoint import load_checkpoint
+    from ud2e.core.checkpoint import load_checkpoint
 
     path = Path(out) / "checkpoint.pt"
     if not path.is_file():
@@ -73,7 +73,7 @@ def _check_same_run(config, out) -> None:
 def run(args: argparse.Namespace) -> int:
     from ud2e.config import load_config
     from ud2e.data.spec import open_dataset
-    from ud2e.train import train
+    from ud2e.train.loop import train
 
     set_threads(args.threads)
     if args.steps is not None and args.steps < 1:

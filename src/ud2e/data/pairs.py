@@ -1,6 +1,6 @@
 """Pair lists for evaluation: every ordered pair, intra- or inter-subject, or a seeded subset.
 
-Training draws its random pairs elsewhere (`ud2e.data.pair_stream.PairStream`, a pure function of the seed,
+Training draws its random pairs elsewhere (`ud2e.train.pair_stream.PairStream`, a pure function of the seed,
 the rank and the pair number).
 
 An ordered pair (i, j) never has i == j. "intra" pairs share a subject (same person, different pose),

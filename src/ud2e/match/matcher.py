@@ -1,0 +1,714 @@
+"""Dense correspondence between any two meshes with a trained UD2E-Net (what `ud2e match` runs).
+
+Inputs (files, `trimesh.Trimesh` objects or arrays; `ud2e.match.inputs`) of any resolution and connectivity
+are validated and brought into the network's frame (`ud2e.mesh.frame`: metres, Y up, facing +Z), each on
+its own: rotated by its up axis (`MatchOptions.up_axis`, `target_up_axis`) and scaled by its own factor
+(guessed from its size, or from `MatchOptions.units`); then decimated and centred for the network
+(`inference.prepare_shape`); the predicted node transforms move the full-resolution source (section 4.1).
+Optional test-time stages, in this order: fine-tuning a copy of the network on the pair (`ud2e.core.adapt`),
+target-latent optimization (the paper, section 4.4) and node-transform refinement (`ud2e.match.refine`). With a
+template (FAUST scans, section 4.4) the template is deformed onto the source and onto the target, and the
+correspondence is composed through it.
+
+The outputs are in the target's own frame and units: the deformed source (V, 3), the correspondence (per
+source vertex, the nearest target vertex to its deformed position) and, the other way round,
+`MatchResult.target_to_source` (per target vertex, the source vertex whose deformed position is nearest).
+The report's warnings (also printed by `ud2e match`) flag the silent failures: a deformation that made the
+Chamfer distance worse than the undeformed start, a degenerate map (few distinct target vertices), inputs
+with many components or a stray part, and inputs that do not stand upright or face +Z.
+`MatchResult.save` writes a result folder (`ud2e.match.files`).
+
+Shapes: source (V, 3), target (W, 3), decimated (V_d, 3), template (T, 3), correspondence (V,).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+import time
+from dataclasses import asdict, dataclass, replace
+from functools import cached_property
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from ud2e.core.adapt import adapt_network
+from ud2e.core.checkpoint import load_checkpoint
+from ud2e.config import RunConfig
+from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
+from ud2e.deform.fit import fit_to_goals
+from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
+from ud2e.match.maps import carry_attributes
+from ud2e.match.inputs import MeshInput, load_input
+from ud2e.mesh.checks import largest_component_share, orientation_warnings
+from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
+from ud2e.mesh.decimate import Decimation
+from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame, yaw_rotation
+from ud2e.mesh.io import Mesh
+from ud2e.mesh.map_orientation import orientation_score
+from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
+                               refine_map_through_decimation)
+from ud2e.nn.model import UD2ENet
+from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
+
+__all__ = ["MatchOptions", "MatchResult", "Matcher", "RouteOutcome", "default_checkpoint", "human_scale", "refine_route"]
+
+REPORT_FORMAT = "ud2e-match-v2"
+DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
+WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
+DEFAULT_SPECTRAL_K = 70  # the default route's eigenfunctions: about 5 s a 7k-vertex pair on 2 threads (README)
+DEFAULT_SPECTRAL_SAMPLES = 1000
+
+
+def default_checkpoint() -> Path:
+    """Path of the bundled checkpoint `ud2e/assets/ud2e_synth_cpu.pt` (it may not exist yet)."""
+    return Path(str(importlib.resources.files("ud2e") / "assets" / "ud2e_synth_cpu.pt"))
+
+
+@dataclass(frozen=True)
+class MatchOptions:
+    """What `Matcher.match` does beyond the network's prediction.
+
+    Attributes:
+        template: watertight mesh to match through (real scans), or None for a direct match.
+        adapt_steps: Adam steps fine-tuning a copy of the network on the pair (`ud2e.core.adapt`; 0: off).
+        adapt_lr: their learning rate.
+        latent_steps: Adam steps on the target's global feature h_t (0: off).
+        latent_lr: their learning rate.
+        refine_steps: Adam steps on the node transforms (0: off).
+        refine_lr: their learning rate.
+        arap_weight: ARAP weight of the refinement; None takes the checkpoint's `LossWeights.arap`.
+        partial: one-sided Chamfer from the target (scans with holes) in both stages.
+        seed: seeds the randomized Graclus of every hierarchy.
+        picture: render match.png (when saved).
+        up_axis: the up axis of the source and the template ("y", "z", "x", "-y", "-z", "-x"), rotated onto
+            the network's +Y (`ud2e.mesh.frame`).
+        target_up_axis: the target's up axis; None: `up_axis`.
+        units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
+        spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`: ZoomOut
+            seeded by the deformation's map and anchored to the deformed source; 0: off, the network alone).
+            The correspondence then comes from it.
+        spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
+        spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
+            ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
+        turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
+            the network and scored by its refined map's orientation score; the best is kept (for bodies that
+            do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
+    """
+
+    template: Path | None = None
+    adapt_steps: int = 0
+    adapt_lr: float = 1e-3
+    latent_steps: int = 0
+    latent_lr: float = 1e-2
+    refine_steps: int = 0
+    refine_lr: float = 2e-3
+    arap_weight: float | None = None
+    partial: bool = False
+    seed: int = 0
+    picture: bool = True
+    up_axis: str = "y"
+    target_up_axis: str | None = None
+    units: str = "auto"
+    spectral_k: int = DEFAULT_SPECTRAL_K
+    spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
+    spectral_anchor: float = ANCHOR_WEIGHT
+    turns: int = 1
+
+    def __post_init__(self) -> None:
+        if self.spectral_k < 0 or (self.spectral_k and self.spectral_k < 4) or self.spectral_samples < 10:
+            raise ValueError(f"spectral_k must be 0 (off) or >= 4 and spectral_samples >= 10, got "
+                             f"{self.spectral_k} and {self.spectral_samples}")
+        if isinstance(self.turns, bool) or not isinstance(self.turns, int) or self.turns < 1:
+            raise ValueError(f"turns must be an int >= 1, got {self.turns!r}")
+        if self.turns > 1 and (self.spectral_k == 0 or self.template is not None):
+            raise ValueError("turns > 1 scores each turn by its spectral map: it needs spectral_k > 0 and no template")
+        if not (np.isfinite(self.spectral_anchor) and self.spectral_anchor >= 0):
+            raise ValueError(f"spectral_anchor must be a finite number >= 0, got {self.spectral_anchor}")
+        if self.partial and self.adapt_steps > 0:
+            raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
+                             "combined with --partial / partial=True")
+        validate_frame(self.up_axis, self.units)
+        if self.target_up_axis is not None:
+            validate_frame(self.target_up_axis, self.units, what="target_up_axis")
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """One matched pair, in the inputs' own frames and units (the deformed source in the target's).
+
+    Attributes:
+        source: the validated source mesh (V vertices, in file order; STL corners merged).
+        target: the validated target mesh or point cloud (W vertices).
+        deformed: (V, 3) the source deformed onto the target, in the target's frame and units.
+        correspondence: (V,) target vertex of every source vertex: the nearest one to its deformed position, or
+            the spectral refinement's (`MatchOptions.spectral_k`).
+        report: what report.json holds.
+        refined_target_to_source: (W,) the spectral refinement's map the other way; None without it, and None
+            when the deformation was refitted to the map (`target_to_source` then reads the refitted deformation).
+    """
+
+    source: Mesh
+    target: Mesh
+    deformed: np.ndarray
+    correspondence: np.ndarray
+    report: dict
+    refined_target_to_source: np.ndarray | None = None
+
+    @cached_property
+    def target_to_source(self) -> np.ndarray:
+        """(W,) for every target vertex, a source vertex: the refinement's, or the one whose deformed position
+        is nearest to it."""
+        if self.refined_target_to_source is not None:
+            return self.refined_target_to_source
+        return cKDTree(self.deformed).query(self.target.verts)[1].astype(np.int64)
+
+    def to_source(self, values: np.ndarray) -> np.ndarray:
+        """Carry per-target-vertex values (W, ...) (labels, colours, UVs) onto the source: (V, ...)."""
+        return carry_attributes(values, self.correspondence, what="target values")
+
+    def to_target(self, values: np.ndarray) -> np.ndarray:
+        """Carry per-source-vertex values (V, ...) onto the target through `target_to_source`: (W, ...)."""
+        return carry_attributes(values, self.target_to_source, what="source values")
+
+    def save(self, folder: str | os.PathLike[str], *, overwrite: bool = False, picture: bool = True,
+             mesh_format: str | None = None, npy: bool = False) -> Path:
+        """Write the result folder (see `ud2e.match.files.write_match_result`); returns `folder`."""
+        from ud2e.match.files import write_match_result
+
+        return write_match_result(self, folder, overwrite=overwrite, picture=picture, mesh_format=mesh_format,
+                                  npy=npy)
+
+
+class Matcher:
+    """A loaded network and its configuration, matching pair after pair (the model is loaded once).
+
+    Args:
+        model: the network (its weights stay fixed).
+        config: the run configuration stored with the checkpoint (geometry and loss weights are read).
+        checkpoint: where the model came from (for the report).
+        device: where the network and the optimization loops run.
+        progress: show a progress bar on stderr during `--adapt` (the one slow stage).
+    """
+
+    def __init__(
+        self, model: UD2ENet, config: RunConfig, checkpoint: Path | None = None, *,
+        device: str | torch.device = "cpu", progress: bool = False,
+    ) -> None:
+        self.device = torch.device(device)
+        self.progress = progress
+        self.model = model.to(self.device).eval()
+        self.config = config
+        self.checkpoint = checkpoint
+        self._templates: dict[tuple, tuple[Mesh, PreparedShape, float, list[str]]] = {}
+
+    @classmethod
+    def from_checkpoint(
+        cls, path: str | os.PathLike[str] | None = None, *, device: str | torch.device = "cpu",
+        progress: bool = False,
+    ) -> Matcher:
+        """Load a checkpoint (default: the bundled one) into a Matcher.
+
+        Raises:
+            ValueError: no bundled checkpoint, a missing or corrupt file, or weights that do not fit its config.
+        """
+        if path is None:
+            path = default_checkpoint()
+            if not path.is_file():
+                raise ValueError(f"no bundled checkpoint at {path}; pass --checkpoint")
+        path = Path(path)
+        payload = load_checkpoint(path)
+        config = payload["config"]
+        try:
+            model = UD2ENet(config.model)
+            model.load_state_dict(payload["model"])
+        except (RuntimeError, TypeError, ValueError, KeyError) as err:
+            raise ValueError(f"checkpoint {path} does not fit its own config: {str(err).splitlines()[0]}") from None
+        return cls(model, config, path, device=device, progress=progress)
+
+    # ------------------------------------------------------------------------------------------ stages
+
+    def _prepare(self, mesh: Mesh, verts: np.ndarray, seed: int, role: str,
+                 decimation: Decimation | None = None) -> PreparedShape:
+        """Prepare `mesh` with its vertices replaced by `verts` (in the network's frame and units), decimated
+        anew or by the given `decimation` (of the same vertices)."""
+        geometry = self.config.geometry
+        generator = torch.Generator().manual_seed(seed)
+        if decimation is None and mesh.is_point_cloud and len(verts) > geometry.decimate_to:
+            decimation = farthest_point_subsample(verts, geometry.decimate_to, seed)
+        try:
+            return prepare_shape(
+                verts, mesh.faces, geometry, network_prepare=UD2ENet.prepare, generator=generator,
+                decimation=decimation,
+            )
+        except (ValueError, RuntimeError, IndexError) as err:
+            kind = "point cloud (kNN graph)" if mesh.is_point_cloud else "mesh"
+            raise ValueError(f"cannot prepare the {role} {kind} for the network: {str(err).splitlines()[0]}") from None
+
+    def _deform(
+        self, moving: PreparedShape, fixed: PreparedShape, options: MatchOptions, timings: dict[str, float]
+    ) -> tuple[np.ndarray, dict, NodeTransforms]:
+        """Full-resolution `moving` deformed onto `fixed` (working units, fixed's frame), per-stage Chamfers and
+        the final node transforms."""
+        clock = time.perf_counter()
+        src, tgt = moving.prepared.to(self.device), fixed.prepared.to(self.device)
+        with torch.no_grad():
+            output = self.model(src.inputs, tgt.inputs, both_directions=False)
+            transforms = output.transforms_st
+            centred = float(alignment_chamfer(src.verts, tgt.verts, partial=options.partial))
+            predicted = self._chamfer(src, tgt, transforms, options.partial)
+        stages = {"network": {"chamfer_before": centred, "chamfer_after": predicted}}
+        timings["network"] += time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        model = self.model
+        if options.adapt_steps > 0:
+            adapted = adapt_network(self.model, src, tgt, self.config.losses, steps=options.adapt_steps,
+                                    lr=options.adapt_lr, progress=self.progress)
+            model = adapted.model
+            with torch.no_grad():
+                transforms = model(src.inputs, tgt.inputs, both_directions=False).transforms_st
+            after = self._chamfer(src, tgt, transforms, False)
+            stages["adapt"] = {"chamfer_before": predicted, "chamfer_after": after,
+                               "steps": options.adapt_steps, "lr": options.adapt_lr}
+        timings["adapt"] += time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        if options.latent_steps > 0:
+            latent = optimize_target_latent(
+                model, src.inputs, tgt.inputs, src.verts, src.nodes, src.anchors, tgt.verts,
+                steps=options.latent_steps, lr=options.latent_lr, partial=options.partial,
+            )
+            transforms = latent.transforms
+            stages["latent"] = {"chamfer_before": latent.chamfer_before, "chamfer_after": latent.chamfer_after,
+                                "steps": options.latent_steps}
+        timings["latent"] += time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        if options.refine_steps > 0:
+            weight = self.config.losses.arap if options.arap_weight is None else options.arap_weight
+            refined = refine_node_transforms(
+                src.verts, src.nodes, src.anchors, src.graph_edge_index, transforms, tgt.verts,
+                steps=options.refine_steps, lr=options.refine_lr, arap_weight=weight, partial=options.partial,
+            )
+            transforms = refined.transforms
+            stages["refine"] = {"chamfer_before": refined.chamfer_before, "chamfer_after": refined.chamfer_after,
+                                "arap_before": refined.arap_before, "arap_after": refined.arap_after,
+                                "arap_weight": weight, "steps": options.refine_steps}
+        timings["refine"] += time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        with torch.no_grad():
+            cpu = NodeTransforms(transforms.rot.detach().cpu(), transforms.trans.detach().cpu())
+            deformed = deform_full_resolution(moving, fixed.center, cpu, full_resolution_source_anchors(moving))
+        timings["deformation"] += time.perf_counter() - clock
+        return deformed.numpy().astype(np.float64), stages, cpu
+
+    @staticmethod
+    def _chamfer(src, tgt, transforms: NodeTransforms, partial: bool) -> float:
+        deformed = apply_embedded_deformation(src.verts, src.nodes, transforms.rot, transforms.trans, src.anchors)
+        return float(alignment_chamfer(deformed, tgt.verts, partial=partial))
+
+    def _template(
+        self, path: Path, options: MatchOptions, timings: dict[str, float]
+    ) -> tuple[Mesh, PreparedShape, float, list[str]]:
+        key = (str(path.resolve()), options.seed, options.up_axis, options.units)
+        if key not in self._templates:
+            clock = time.perf_counter()
+            loaded = load_input(path, "template", allow_point_cloud=False)
+            mesh, warnings = loaded.mesh, list(loaded.warnings)
+            if not trimesh.Trimesh(mesh.verts, mesh.faces, process=False).is_watertight:
+                warnings.append(f"template {path}: not watertight (the paper uses a watertight template)")
+            timings["load"] += time.perf_counter() - clock
+            clock = time.perf_counter()
+            rot = up_axis_rotation(options.up_axis)
+            scale = input_scale(mesh.verts, options.units)
+            verts = scale * mesh.verts @ rot.T
+            warnings += orientation_warnings(verts, f"template {path}")
+            prepared = self._prepare(mesh, verts, options.seed + 2, "template")
+            warnings += [f"template {path}: {w}" for w in prepared.warnings]
+            self._templates[key] = (mesh, prepared, scale, warnings)
+            timings["prepare"] += time.perf_counter() - clock
+        return self._templates[key]
+
+    def _choose_turn(self, src: PreparedShape, tgt: PreparedShape, tgt_mesh: Mesh, turns: int,
+                     options: MatchOptions) -> tuple[float, dict]:
+        """Try `turns` turns of the target (prepared as `tgt`) about the vertical; keep the one whose network
+        map, refined spectrally, best keeps the surface's orientation (a body matched back to front reverses
+        it). Each turn is scored cheaply: the turned target reuses `tgt`'s decimation, both shapes' bases are
+        computed once (intrinsic, the same in every pose), and ZoomOut runs to TURN_SCORE_K on
+        TURN_SCORE_SAMPLES samples, read at the decimated source only."""
+        if options.template is not None or tgt_mesh.is_point_cloud:
+            raise ValueError("turns > 1 (--turns) needs a direct match onto a target mesh with faces (no "
+                             "template, no point cloud): the turns are scored by the map's orientation")
+        scoring = replace(options, adapt_steps=0, latent_steps=0, refine_steps=0, turns=1,
+                          spectral_k=min(TURN_SCORE_K, options.spectral_k), spectral_samples=TURN_SCORE_SAMPLES)
+        spare = dict.fromkeys(("network", "adapt", "latent", "refine", "deformation"), 0.0)
+        rows = _representatives(src)
+        bases, samples, candidates = None, None, []
+        for turn in np.arange(turns) * 360.0 / turns:
+            turned, _ = self._turn(tgt, tgt_mesh, float(turn), np.eye(3), options)
+            deformed, _, _ = self._deform(src, turned, scoring, spare)
+            refined, _ = _refine_spectrally(src, turned, deformed, scoring, both_ways=False, source_rows=rows,
+                                            bases=bases, samples=samples)
+            bases, samples = refined.bases, refined.samples
+            at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
+            score = orientation_score(src.decimation.verts, src.decimation.faces, turned.verts, turned.faces, at_rows)
+            candidates.append((float(turn), score))
+        best = max(candidates, key=lambda c: c[1])
+        rival = max((c for c in candidates if _angle_between(c[0], best[0]) >= TURN_RIVAL_DEGREES),
+                    key=lambda c: c[1], default=None)
+        info = {"candidates_deg": [c[0] for c in candidates], "orientation_scores": [c[1] for c in candidates],
+                "chosen_deg": best[0], "margin": None if rival is None else best[1] - rival[1],
+                "note": "turns of the target about the vertical (the network's +Y), each scored by the orientation "
+                        f"score of its map refined to {scoring.spectral_k} eigenfunctions on the decimated source; "
+                        f"margin: the chosen one's score minus the best score {TURN_RIVAL_DEGREES:g} degrees or "
+                        "more away"}
+        return best[0], info
+
+    def _direct(self, src: PreparedShape, tgt: PreparedShape, options: MatchOptions, timings: dict[str, float],
+                tgt_scale: float) -> tuple[np.ndarray, dict, RouteOutcome | None]:
+        """The direct match: the network's deformation, then the default route's refinement (unless off)."""
+        deformed, stages, transforms = self._deform(src, tgt, options, timings)
+        if options.spectral_k == 0:
+            return deformed, stages, None
+        route = refine_route(src, tgt, deformed, transforms, options, tgt_scale=tgt_scale)
+        timings["spectral"] += route.seconds["spectral"]
+        timings["fit"] += route.seconds["fit"]
+        return deformed, stages, route
+
+    def _turn(self, tgt: PreparedShape, tgt_mesh: Mesh, turn: float, tgt_rot: np.ndarray,
+              options: MatchOptions) -> tuple[PreparedShape, np.ndarray]:
+        """The target turned by `turn` degrees about the vertical (its decimation reused), and its new frame
+        rotation (the turn joins the up-axis rotation, so outputs return to the target's own frame)."""
+        if turn == 0.0:
+            return tgt, tgt_rot
+        rotation = yaw_rotation(turn)
+        decimation = tgt.decimation._replace(verts=tgt.decimation.verts @ rotation.T)
+        turned = self._prepare(tgt_mesh, tgt.verts @ rotation.T, options.seed + 1, "target", decimation)
+        return turned, rotation @ tgt_rot
+
+    # ------------------------------------------------------------------------------------------ public
+
+    def match(self, source: MeshInput, target: MeshInput, options: MatchOptions | None = None) -> MatchResult:
+        """Match one pair; nothing is written.
+
+        Args:
+            source: the source: a mesh file, a `trimesh.Trimesh` or (verts, faces) arrays (must have faces).
+            target: the target: any of those, a `trimesh.PointCloud` or a (W, 3) array of points.
+            options: stages, frames, units and their settings.
+
+        Returns:
+            MatchResult in the inputs' frames and units, with the report (timings except writing).
+
+        Raises:
+            ValueError: unreadable or invalid inputs (empty, non-finite, a point-cloud source or template).
+            TypeError: an input of no accepted type.
+        """
+        options = MatchOptions() if options is None else options
+        timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation",
+                                 "spectral", "fit"), 0.0)
+        clock = time.perf_counter()
+        src_in = load_input(source, "source", allow_point_cloud=False)
+        tgt_in = load_input(target, "target", allow_point_cloud=True)
+        src_mesh, tgt_mesh = src_in.mesh, tgt_in.mesh
+        warnings = [*src_in.warnings, *tgt_in.warnings]
+        timings["load"] += time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        target_up = options.target_up_axis or options.up_axis
+        src_rot, tgt_rot = up_axis_rotation(options.up_axis), up_axis_rotation(target_up)
+        src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
+        src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
+        warnings += orientation_warnings(src_verts, f"source {src_in.name}")
+        warnings += orientation_warnings(tgt_verts, f"target {tgt_in.name}", option="--target-up-axis")
+        src = self._prepare(src_mesh, src_verts, options.seed, "source")
+        tgt = self._prepare(tgt_mesh, tgt_verts, options.seed + 1, "target")
+        warnings += [f"source {src_in.name}: {w}" for w in src.warnings]
+        warnings += [f"target {tgt_in.name}: {w}" for w in tgt.warnings]
+        timings["prepare"] += time.perf_counter() - clock
+
+        report: dict = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
+                        "source_format": None if src_in.path is None else src_in.path.suffix.lower()}
+        if options.turns > 1:
+            clock = time.perf_counter()
+            turn, report["turns"] = self._choose_turn(src, tgt, tgt_mesh, options.turns, options)
+            tgt, tgt_rot = self._turn(tgt, tgt_mesh, turn, tgt_rot, options)
+            warnings += _turn_warnings(report["turns"])
+            timings["turns"] = time.perf_counter() - clock
+        stage_scales = {"source->target": tgt_scale}
+        if options.template is None:
+            deformed, stages, route = self._direct(src, tgt, options, timings, tgt_scale)
+            stages = {"source->target": stages}
+        else:
+            tpl_mesh, tpl, tpl_scale, tpl_warnings = self._template(Path(options.template), options, timings)
+            warnings += tpl_warnings
+            on_source, to_source, _ = self._deform(tpl, src, options, timings)
+            on_target, to_target, _ = self._deform(tpl, tgt, options, timings)
+            clock = time.perf_counter()
+            face, bary = closest_points_on_mesh(src.verts, on_source, tpl_mesh.faces)
+            deformed = np.einsum("pk,pkd->pd", bary, on_target[tpl_mesh.faces[face]])
+            timings["deformation"] += time.perf_counter() - clock
+            stages = {"template->source": to_source, "template->target": to_target}
+            stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
+            report["template"] = {"path": str(options.template), "vertices": len(tpl_mesh.verts),
+                                  "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
+            route = None
+            if options.spectral_k > 0:
+                route = refine_route(src, tgt, deformed, None, options, tgt_scale=tgt_scale)
+                timings["spectral"] += route.seconds["spectral"]
+        if route is None:
+            correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
+        else:
+            deformed, correspondence, refined_t2s = route.deformed, route.correspondence, route.target_to_source
+            report.update(route.report)
+            warnings += route.warnings
+        deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
+        centred = ((src_verts - src.center + tgt.center) / tgt_scale) @ tgt_rot
+
+        for name, stage in stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
+            for values in stage.values():
+                for key in values:
+                    if key.startswith(("chamfer", "arap_before", "arap_after")):
+                        values[key] /= stage_scales[name] ** (2 if key.startswith("chamfer") else 1)
+        chamfer = {"before": _chamfer_np(centred, tgt_mesh.verts), "after": _chamfer_np(deformed, tgt_mesh.verts),
+                   "units": "target units squared", "before_is": "source centred on the target's centre"}
+        if options.partial:
+            chamfer["one_sided_before"] = _chamfer_np(tgt_mesh.verts, centred, one_sided=True)
+            chamfer["one_sided_after"] = _chamfer_np(tgt_mesh.verts, deformed, one_sided=True)
+        warnings += _map_warnings(chamfer, correspondence, tgt_mesh.verts, options.partial)
+        report.update({
+            "checkpoint": {"path": None if self.checkpoint is None else str(self.checkpoint),
+                           "config_name": self.config.name},
+            "vertices": {"source": len(src_mesh.verts), "source_decimated": len(src.decimation.verts),
+                         "target": len(tgt_mesh.verts), "target_decimated": len(tgt.decimation.verts),
+                         "source_nodes": int(src.prepared.nodes.shape[0]),
+                         "distinct_target_vertices": int(len(np.unique(correspondence)))},
+            "target_is_point_cloud": tgt_mesh.is_point_cloud,
+            "frame": {"source_up_axis": options.up_axis, "target_up_axis": target_up,
+                      "network": "metres, Y up, facing +Z"},
+            "units": {"option": options.units, "source_scale": src_scale, "target_scale": tgt_scale,
+                      "rescaled": src_scale != 1.0 or tgt_scale != 1.0,
+                      "source_bbox_diagonal": float(np.linalg.norm(np.ptp(src_mesh.verts, axis=0))),
+                      "target_bbox_diagonal": float(np.linalg.norm(np.ptp(tgt_mesh.verts, axis=0))),
+                      "note": "each input was scaled by its own factor for the network (model trained in "
+                              "metres); outputs and Chamfer distances are in the target's units"},
+            "chamfer": chamfer,
+            "stages": stages,
+            "stage_chamfer": "on the decimated meshes, in the units of the stage's fixed shape, squared; "
+                             + ("one-sided, target -> deformed (--partial)" if options.partial else "symmetric"),
+            "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+            "timings_s": timings,
+            "warnings": warnings,
+        })
+        return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report, refined_t2s)
+
+
+# A final map whose orientation score is below this is doubtful. Measured on the 35 FAUST benchmark pairs (bundled
+# model): all 6 pairs above geodesic x100 7 scored below it (-0.51 to 0.56), and 5 of the 29 right ones (0.51 to
+# 0.60); 36 targets turned by 90, 135 or 180 degrees scored at most 0.58 where the match went wrong.
+ORIENTATION_DOUBT = 0.6
+
+
+class RouteOutcome(NamedTuple):
+    """What `refine_route` returns (positions in the network's frame, the target's working units).
+
+    Attributes:
+        deformed: (V, 3) the source deformed: refitted to the refined map, or the network's when not refitted.
+        correspondence: (V,) target vertex of every source vertex.
+        target_to_source: (W,) the refinement's map the other way, or None (refitted: read the deformation).
+        report: the "spectral" and "fit" sections of report.json (empty when the refinement failed).
+        warnings: one line each.
+        seconds: {"spectral": ..., "fit": ...}.
+    """
+
+    deformed: np.ndarray
+    correspondence: np.ndarray
+    target_to_source: np.ndarray | None
+    report: dict
+    warnings: list
+    seconds: dict
+
+
+def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, transforms: NodeTransforms | None,
+                 options: MatchOptions, *, tgt_scale: float = 1.0) -> RouteOutcome:
+    """The default route after the deformation: ZoomOut anchored to the deformed source (`_refine_spectrally`);
+    with the deformation's node `transforms`, those refitted to the refined map and the map read once more,
+    anchored to the refitted deformation. A shape without a usable eigenbasis keeps the network's map, warned.
+
+    Args:
+        src, tgt: the prepared source and target (network frame).
+        deformed: (V, 3) the full-resolution source deformed by the network, in tgt's frame.
+        transforms: the node transforms that deformed it, or None to leave the deformation as it is (the
+            template route).
+        options: spectral_k (> 0), spectral_samples, spectral_anchor.
+        tgt_scale: the target's unit scale (report distances in the target's own units).
+    """
+    network_map = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
+    clock = time.perf_counter()
+    fit = transforms is not None  # the deformation is refitted to tell the map's story
+    rows = _representatives(src) if fit else None
+    report: dict = {}
+    try:
+        refined, report["spectral"] = _refine_spectrally(src, tgt, deformed, options, both_ways=not fit,
+                                                         source_rows=rows)
+    except ValueError as err:  # a triangle soup or a degenerate shape: no usable eigenbasis
+        seconds = {"spectral": time.perf_counter() - clock, "fit": 0.0}
+        return RouteOutcome(deformed, network_map, None, {},
+                            [f"{err}; the network's map is kept (as with --network-only)"], seconds)
+    seconds = {"spectral": time.perf_counter() - clock}
+    clock = time.perf_counter()
+    correspondence, t2s = refined.source_to_target, refined.target_to_source
+    if fit:  # target -> source then comes from the refitted deformation, like the network's
+        at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
+        refitted, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
+        if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
+            anchor = None
+            if options.spectral_anchor > 0:
+                anchor = anchor_features(refitted, src.faces, tgt.verts, options.spectral_anchor)
+            correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
+        # else: refined between decimations (large inputs): the map stays
+        report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
+        deformed = refitted
+    _score_orientation(report["spectral"], src, tgt, correspondence, network_map)
+    seconds["fit"] = time.perf_counter() - clock
+    return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds)
+SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
+TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")
+TURN_SCORE_SAMPLES = 500
+TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
+TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
+SPECTRAL_CONNECTED = 0.99  # the refinement needs one piece holding this share of the vertices (not a soup)
+SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
+
+
+def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, options: MatchOptions, *,
+                       both_ways: bool = True, source_rows: np.ndarray | None = None,
+                       bases: tuple | None = None, samples: tuple | None = None) -> tuple[SpectralMap, dict]:
+    """ZoomOut seeded by the deformation's target -> source map and anchored to the deformed source, on bases
+    of the decimated meshes read at full resolution (or, for inputs above SPECTRAL_FULL_RESOLUTION vertices,
+    between the decimated meshes, and then `source_rows` is ignored); what the report says about it. Positions
+    in the network's frame."""
+    for role, shape in (("source", src), ("target", tgt)):
+        share = largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
+        if share < SPECTRAL_CONNECTED:
+            raise ValueError(f"spectral refinement failed: the {role} is not one connected surface (its largest "
+                             f"piece holds {100 * share:.1f}% of the decimated vertices)")
+    seed = cKDTree(deformed).query(tgt.verts)[1].astype(np.int64)
+    full = max(len(src.verts), len(tgt.verts)) <= SPECTRAL_FULL_RESOLUTION
+    s_dec, t_dec = src.decimation, tgt.decimation
+    settings = {"k": options.spectral_k, "samples": options.spectral_samples if samples is None else samples,
+                "step": SPECTRAL_STEP,
+                "anchor": deformed if options.spectral_anchor > 0 else None,
+                "anchor_weight": options.spectral_anchor or ANCHOR_WEIGHT}
+    try:
+        if full:
+            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed,
+                                            source_coarse=(s_dec.verts, s_dec.faces),
+                                            target_coarse=(t_dec.verts, t_dec.faces), both_ways=both_ways,
+                                            source_rows=source_rows, bases=bases, **settings)
+        else:
+            refined = refine_map_through_decimation(
+                src.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt.verts,
+                (t_dec.verts, t_dec.faces, t_dec.vertex_map), seed, **settings)
+    except (ValueError, RuntimeError) as err:  # eigsh on a degenerate or disconnected shape
+        raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
+    info = {"k": int(refined.fmap.shape[0]), "samples": options.spectral_samples, "step": SPECTRAL_STEP,
+            "anchor_weight": options.spectral_anchor,
+            "resolution": ("full (bases of the decimated meshes, interpolated)" if full
+                           else "decimated meshes, carried to full resolution"),
+            "seconds": {name: round(value, 4) for name, value in refined.seconds.items()}}
+    return refined, info
+
+
+def _score_orientation(info: dict, src: PreparedShape, tgt: PreparedShape, final_map: np.ndarray,
+                       network_map: np.ndarray) -> None:
+    """Put the orientation scores of the final and of the network's map into the spectral report `info`."""
+    info["orientation_score"] = info["network_orientation_score"] = None
+    if len(tgt.faces):
+        info["orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces, final_map)
+        info["network_orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
+                                                              network_map)
+    info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
+                                "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
+
+
+def _representatives(src: PreparedShape) -> np.ndarray:
+    """The full-resolution vertex nearest to every decimated vertex of a prepared shape."""
+    return cKDTree(src.verts).query(src.decimation.verts)[1].astype(np.int64)
+
+
+def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, at_rows: np.ndarray,
+                rows: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, dict]:
+    """The node transforms refitted (from the network's) so that every decimated source vertex reaches the
+    target vertex the refined map gives its representative `rows` (`at_rows`; `ud2e.deform.fit`); the
+    full-resolution source they deform (the network's frame) and the ARAP residuals, in the target's units."""
+    p = src.prepared
+    # Each decimated vertex goes where the map sends its representative, plus the offset between the two (QEM
+    # moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
+    goals = tgt.verts[at_rows] + (src.decimation.verts - src.verts[rows]) - tgt.center
+    fitted = fit_to_goals(p.verts.numpy(), p.nodes.numpy(), p.anchors, p.graph_edge_index.numpy(), transforms,
+                          goals)
+    with torch.no_grad():
+        refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
+    info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale}
+    return refitted.numpy().astype(np.float64), info
+
+
+def _map_gaps(network: np.ndarray, refitted: np.ndarray, mapped: np.ndarray, tgt_scale: float) -> dict:
+    """How far the deformed source lies from the target vertices the final map names, before and after."""
+    def gap(positions):
+        return float(np.linalg.norm(positions - mapped, axis=1).mean() / tgt_scale)
+
+    return {"map_gap_before": gap(network), "map_gap_after": gap(refitted),
+            "note": "map_gap: mean distance (target units) from each deformed source vertex to the target vertex "
+                    "the final map gives it, with the network's node transforms (before) and with those "
+                    "refitted to the refined map with ARAP (after); arap: mean eq. 2 residual over graph edges"}
+
+
+def _angle_between(a: float, b: float) -> float:
+    return abs((a - b + 180.0) % 360.0 - 180.0)
+
+
+def _turn_warnings(info: dict) -> list[str]:
+    if info["margin"] is None or info["margin"] >= TURN_DOUBT:
+        return []
+    return [f"the turn of the target is uncertain: {info['chosen_deg']:g} degrees scored only {info['margin']:.2f} "
+            f"above a turn {TURN_RIVAL_DEGREES:g} degrees or more away (front and back may be swapped)"]
+
+
+def _orientation_warnings(info: dict) -> list[str]:
+    score = info.get("orientation_score")
+    if score is None or score >= ORIENTATION_DOUBT:
+        return []
+    return [f"the map may be wrong: it keeps the surface's orientation poorly (score {score:+.2f}, below "
+            f"{ORIENTATION_DOUBT}; right matches of bodies score 0.6-0.8): a target turned away from +Z, swapped "
+            f"limbs or a mirrored map; if the target does not face +Z, try --turns 8"]
+
+
+def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:
+    """Chamfer distance (mean squared nearest distances, x->y plus y->x) in float64 with k-d trees."""
+    total = float(np.mean(cKDTree(y).query(x)[0] ** 2))
+    return total if one_sided else total + float(np.mean(cKDTree(x).query(y)[0] ** 2))
+
+
+def _map_warnings(chamfer: dict, correspondence: np.ndarray, target: np.ndarray, partial: bool) -> list[str]:
+    """A deformation that made the match worse than the undeformed start, and a collapsed map."""
+    warnings = []
+    key = "one_sided_" if partial else ""
+    before, after = chamfer[f"{key}before"], chamfer[f"{key}after"]
+    num_target = len(target)
+    noise = 1e-10 * float(np.sum(np.ptp(target, axis=0) ** 2))  # float round-off on a perfect match
+    if after > WORSE_FACTOR * before + noise:
+        warnings.append(f"the deformation made the Chamfer distance worse than the undeformed source ({before:.4g} "
+                        f"-> {after:.4g}): the pair may be far from what the model knows (human bodies in "
+                        "metres, Y up, facing +Z); check units and axes, or try --adapt / --refine")
+    distinct = len(np.unique(correspondence))
+    if distinct < DEGENERATE_SHARE * min(len(correspondence), num_target):
+        warnings.append(f"the map is degenerate: the {len(correspondence)} source vertices go to only {distinct} "
+                        f"distinct target vertices of {num_target}; check units and axes (--units, --up-axis)")
+    return warnings

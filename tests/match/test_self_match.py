@@ -1,0 +1,49 @@
+"""What a user expects first: a body matched onto itself comes back as the identity (the default route does;
+the bundled network alone does not yet).
+
+Issue 10, item 5: at least 95% of the vertices map to themselves and the deformed source stays within 2 mm of
+the source (mean over vertices). Measured on the demo source, the bundled models so far map 10-35% of the
+vertices to themselves (demo source and FAUST registrations) and move them by 15-18 mm on average, so the test is marked as an expected failure; it
+is strict, so the day the network passes it, the marker must go.
+"""
+
+import importlib.resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ud2e.match.matcher import Matcher, MatchOptions
+from ud2e.mesh.io import load_mesh
+
+SOURCE = Path(str(importlib.resources.files("ud2e") / "assets" / "demo_source.ply"))
+
+
+@pytest.fixture(scope="module")
+def result():
+    return Matcher.from_checkpoint().match(SOURCE, SOURCE, MatchOptions(picture=False, spectral_k=0))
+
+
+def test_the_default_route_matches_a_body_onto_itself():
+    """The default route (anchored ZoomOut, the deformation refitted, the map read again anchored to it)
+    returns the body: measured 98.9% of the vertices to themselves, 0.09 mm mean motion."""
+    default = Matcher.from_checkpoint().match(SOURCE, SOURCE, MatchOptions(picture=False))
+    verts = load_mesh(SOURCE).verts
+    assert (default.correspondence == np.arange(len(verts))).mean() >= 0.95
+    assert np.linalg.norm(default.deformed - verts, axis=1).mean() <= 0.002
+
+
+def test_the_self_match_is_a_well_formed_map(result):
+    n = len(load_mesh(SOURCE).verts)
+    assert result.correspondence.shape == (n,) and result.deformed.shape == (n, 3)
+    assert np.isfinite(result.deformed).all()
+
+
+@pytest.mark.xfail(strict=True, reason="issue 10 item 5: the network alone does not yet return a body matched "
+                                       "onto itself (10-35% of the vertices map to themselves, 15-18 mm)")
+def test_a_body_matched_onto_itself_maps_to_itself(result):
+    verts = load_mesh(SOURCE).verts
+    own = (result.correspondence == np.arange(len(verts))).mean()
+    moved = np.linalg.norm(result.deformed - verts, axis=1).mean()
+    print(f"self-match: {100 * own:.1f}% of the vertices map to themselves, mean move {1000 * moved:.2f} mm")
+    assert own >= 0.95 and moved <= 0.002
