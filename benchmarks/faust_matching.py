@@ -150,7 +150,7 @@ def main() -> None:
     pairs = sample_pairs(len(data), args.pairs, args.seed, subjects=subjects, kind="inter")
     matcher = variants = None
     if not args.baselines_only:
-        from ud2e.match.matcher import Matcher, MatchOptions, default_checkpoint
+        from ud2e.match import Matcher, MatchOptions, default_checkpoint
 
         matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
         variants = {"ud2e --network-only": MatchOptions(picture=False, spectral_k=0),

@@ -78,7 +78,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     if not FAUST_R.exists():
         raise SystemExit(f"{FAUST_R} is absent: this benchmark needs FAUST_r")
-    from ud2e.match.matcher import Matcher, MatchOptions, default_checkpoint
+    from ud2e.match import Matcher, MatchOptions, default_checkpoint
 
     matcher = Matcher.from_checkpoint(args.checkpoint or default_checkpoint())
     # FAUST_r is about 1 unit tall: the default units ("auto") bring each shape to the network's human size.

@@ -20,11 +20,11 @@ import time
 import torch
 
 from ud2e.config import load_config
-from ud2e.train.pair_stream import PairStream
+from ud2e.core.objective import compute_objective
 from ud2e.data.posed import ShapeList, one_person_poses
 from ud2e.mesh.spectral import laplace_beltrami_basis
 from ud2e.nn.model import UD2ENet
-from ud2e.core.objective import compute_objective
+from ud2e.train.pair_stream import PairStream
 
 TERMS_ON = {"orthogonality": 1.0, "commutativity": 10.0, "bijectivity": 1.0}
 

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.config import GeometryConfig, LossWeights, ModelConfig, RunConfig, TrainConfig
-from ud2e.data.posed import ShapeList, one_person_poses
+from ud2e.core.checkpoint import load_checkpoint
 from ud2e.core.inference import predict_pair, prepare_shape
 from ud2e.core.metrics import deformation_error
+from ud2e.data.posed import ShapeList, one_person_poses
 from ud2e.nn.model import UD2ENet
 from ud2e.train.loop import train
 

@@ -28,9 +28,9 @@ import torch
 
 from ud2e.config import load_config
 from ud2e.core.inference import full_resolution_source_anchors, prepare_shape, deform_full_resolution
+from ud2e.core.objective import compute_objective
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.nn.model import UD2ENet, count_parameters
-from ud2e.core.objective import compute_objective
 
 FAUST = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust" / "registrations"
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import trimesh
 
-import ud2e.core.inference
 from ud2e.cli import main
 from ud2e.config import GeometryConfig
+import ud2e.core.inference
 from ud2e.core.inference import prepare_shape
 
 

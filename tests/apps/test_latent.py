@@ -9,8 +9,8 @@ import torch
 import trimesh
 
 from ud2e import apps
-from ud2e.core.checkpoint import save_checkpoint
 from ud2e.config import GeometryConfig, ModelConfig, RunConfig
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.core.inference import PreparedShape
 from ud2e.nn.model import UD2ENet
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.cli import main
 from ud2e.config import load_config
+from ud2e.core.checkpoint import load_checkpoint
 from ud2e.match.matcher import default_checkpoint
 from ud2e.mesh.io import load_mesh
 
@@ -68,8 +68,8 @@ def test_demo_picture_has_an_error_panel(tmp_path):
     import matplotlib.image
     import torch
 
-    from ud2e.core.checkpoint import save_checkpoint
     from ud2e.config import GeometryConfig, ModelConfig, RunConfig
+    from ud2e.core.checkpoint import save_checkpoint
     from ud2e.match.demo import run_demo
     from ud2e.nn.model import UD2ENet
 

@@ -9,9 +9,9 @@ import pytest
 import torch
 import trimesh
 
-from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
 from ud2e.config import GeometryConfig, ModelConfig, RunConfig
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.mesh.io import save_mesh
 from ud2e.nn.model import UD2ENet
 

@@ -8,8 +8,8 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
+from ud2e.core.checkpoint import save_checkpoint
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.io import load_mesh, save_mesh
 from ud2e.nn.model import UD2ENet

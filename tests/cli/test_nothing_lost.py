@@ -14,12 +14,12 @@ import pytest
 import torch
 import trimesh
 
-import ud2e.match.matcher
-import ud2e.outputs
-from ud2e.core.checkpoint import save_checkpoint
 from ud2e.cli import main
+from ud2e.core.checkpoint import save_checkpoint
+import ud2e.match.matcher
 from ud2e.mesh.io import save_mesh
 from ud2e.nn.model import UD2ENet
+import ud2e.outputs
 from tests.synthetic_pairs import match_config
 
 TINY = match_config(decimate_to=200)

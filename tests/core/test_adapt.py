@@ -7,13 +7,13 @@ import pytest
 import torch
 import trimesh
 
-from ud2e.core.adapt import adapt_network
 from ud2e.config import GeometryConfig, LossWeights, ModelConfig
+from ud2e.core.adapt import adapt_network
+from ud2e.core.objective import compute_objective
+from ud2e.core.prepare import prepare_batch
 from ud2e.deform.embedded import apply_embedded_deformation
 from ud2e.losses.chamfer import chamfer_distance
 from ud2e.nn.model import UD2ENet
-from ud2e.core.objective import compute_objective
-from ud2e.core.prepare import prepare_batch
 
 GEOMETRY = GeometryConfig(decimate_to=300)
 TINY = ModelConfig(

@@ -10,11 +10,11 @@ import trimesh
 
 from tests.synthetic_pairs import TINY_MODEL
 from ud2e.config import GeometryConfig, LossWeights, TrainConfig
-from ud2e.losses.chamfer import chamfer_distance
-from ud2e.nn.model import UD2ENet
 from ud2e.core.objective import TERMS, compute_objective, deform
-from ud2e.mesh.spectral import laplace_beltrami_basis
 from ud2e.core.prepare import prepare_batch
+from ud2e.losses.chamfer import chamfer_distance
+from ud2e.mesh.spectral import laplace_beltrami_basis
+from ud2e.nn.model import UD2ENet
 from ud2e.train.loop import PhaseTracker
 
 GEOMETRY = GeometryConfig(decimate_to=1000, levels=4)

@@ -7,10 +7,10 @@ import json
 
 import pytest
 
-from ud2e.experiments.ablation import COLUMNS, VARIANTS, ablation_table, variant_config
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.cli import main
 from ud2e.config import PRESETS, config_to_dict
+from ud2e.core.checkpoint import load_checkpoint
+from ud2e.experiments.ablation import COLUMNS, VARIANTS, ablation_table, variant_config
 
 TINY_JSON = {
     "name": "cpu",

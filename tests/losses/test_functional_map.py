@@ -8,6 +8,7 @@ import torch
 from jaxtyping import TypeCheckError
 from scipy.spatial import cKDTree
 
+from ud2e.core.prepare import spectral_samples
 from ud2e.data.posed import one_person_poses
 from ud2e.losses.chamfer import chamfer_distance
 from ud2e.losses.functional_map import (
@@ -18,7 +19,6 @@ from ud2e.losses.functional_map import (
     soft_map,
 )
 from ud2e.mesh.spectral import laplace_beltrami_basis
-from ud2e.core.prepare import spectral_samples
 
 
 def test_soft_map_by_hand():

@@ -7,12 +7,15 @@ import pytest
 import torch
 import trimesh
 
-from ud2e.core.checkpoint import save_checkpoint
 from ud2e.config import ModelConfig, RunConfig
-from ud2e.match.matcher import MatchOptions, Matcher, _orientation_warnings, default_checkpoint, human_scale
+from ud2e.core.checkpoint import save_checkpoint
+from ud2e.core.route import _orientation_warnings
 from ud2e.match.files import write_match_result
+from ud2e.match.matcher import Matcher, default_checkpoint
+from ud2e.match.options import MatchOptions
 from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.decimate import decimate_mesh
+from ud2e.mesh.frame import human_scale
 from ud2e.mesh.io import save_mesh
 from ud2e.nn.model import UD2ENet
 from tests.mesh.test_zoomout import bumpy_body
@@ -241,9 +244,9 @@ def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientat
 def test_spectral_refinement_of_large_inputs_runs_between_the_decimations(matcher, monkeypatch):
     """Above the size limit the refinement maps decimated meshes; a shape onto itself then lands within the
     decimation's spacing of every vertex itself."""
-    import ud2e.match.matcher
+    import ud2e.core.route
 
-    monkeypatch.setattr(ud2e.match.matcher, "SPECTRAL_FULL_RESOLUTION", 500)
+    monkeypatch.setattr(ud2e.core.route, "SPECTRAL_FULL_RESOLUTION", 500)
     sphere = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices, decimated to 300
     verts, faces = np.asarray(sphere.vertices) * [0.3, 0.9, 0.2], np.asarray(sphere.faces)
     result = matcher.match((verts, faces), (verts, faces), MatchOptions(spectral_k=16, spectral_samples=150))

@@ -8,11 +8,11 @@ import torch
 import trimesh
 
 from ud2e.config import GeometryConfig, ModelConfig
+from ud2e.core.prepare import prepare_batch
 from ud2e.deform.embedded import apply_embedded_deformation, identity_transforms
 from ud2e.losses.arap import arap_loss
-from ud2e.nn.model import UD2ENet
-from ud2e.core.prepare import prepare_batch
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
+from ud2e.nn.model import UD2ENet
 
 GEOMETRY = GeometryConfig(decimate_to=300)
 TINY = ModelConfig(

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ud2e.match.matcher import Matcher, MatchOptions
+from ud2e.match.matcher import Matcher
+from ud2e.match.options import MatchOptions
 from ud2e.mesh.io import load_mesh
 
 SOURCE = Path(str(importlib.resources.files("ud2e") / "assets" / "demo_source.ply"))

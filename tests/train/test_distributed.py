@@ -151,10 +151,10 @@ def insensitive_parameters(config, data_spec: str, weights: dict[str, torch.Tens
     other parameter), and Adam's normalized step turns that noise into updates of up to lr that differ from run
     to run whatever the pairs; the network's outputs do not see them.
     """
-    from ud2e.train.pair_stream import PairStream
+    from ud2e.core.objective import compute_objective
     from ud2e.data.spec import open_dataset
     from ud2e.nn.model import UD2ENet
-    from ud2e.core.objective import compute_objective
+    from ud2e.train.pair_stream import PairStream
 
     model = UD2ENet(config.model)
     model.load_state_dict(weights)

@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from tests.synthetic_pairs import ShapeList, body_shapes, deformed_source, tiny_config
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.config import ModelConfig
+from ud2e.core.checkpoint import load_checkpoint
 from ud2e.core.inference import prepare_shape
 from ud2e.core.metrics import deformation_error
 from ud2e.nn.model import UD2ENet

@@ -14,9 +14,9 @@ import pytest
 import torch
 
 from tests.synthetic_pairs import TINY_MODEL, ShapeList, assert_same_weights, body_dataset, model_weights, tiny_config
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.cli import main
 from ud2e.config import TrainConfig, save_config
+from ud2e.core.checkpoint import load_checkpoint
 from ud2e.core.objective import TERMS
 from ud2e.train.loop import LOG_COLUMNS, learning_rate, train
 

@@ -26,11 +26,11 @@ import torch
 from jaxtyping import Float
 from torch import Tensor
 
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.config import GeometryConfig, RunConfig
+from ud2e.core.checkpoint import load_checkpoint
+from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.deform.embedded import NodeTransforms
 from ud2e.deform.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
-from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.nn.model import Encoding, UD2ENet
 
 __all__ = [

@@ -38,10 +38,10 @@ def _holdout(dataset):
 def run(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from ud2e.experiments.ablation import run_ablation
     from ud2e.config import load_config
     from ud2e.data.spec import open_dataset
     from ud2e.evaluate.evaluation import EvaluationOptions
+    from ud2e.experiments.ablation import run_ablation
 
     set_threads(args.threads)
     if args.steps is not None and args.steps < 1:

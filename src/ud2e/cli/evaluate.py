@@ -47,7 +47,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ud2e.data.spec import open_dataset
     from ud2e.evaluate.evaluation import EvaluationOptions, evaluate_checkpoint, methods_of, write_report
-    from ud2e.match.matcher import MatchOptions, default_checkpoint
+    from ud2e.match.matcher import default_checkpoint
+    from ud2e.match.options import MatchOptions
     from ud2e.outputs import check_output_folder, output_errors
 
     set_threads(args.threads)

@@ -74,7 +74,7 @@ def read_mesh(path: str):
 
 def network_scale(verts) -> float:
     """Factor to the network's units (human size in metres), as `ud2e match` picks it; 1 for meshes in metres."""
-    from ud2e.match.matcher import human_scale
+    from ud2e.mesh.frame import human_scale
 
     return human_scale(verts)
 

@@ -95,7 +95,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 
 def _options(args: argparse.Namespace):
-    from ud2e.match.matcher import MatchOptions
+    from ud2e.match.options import MatchOptions
 
     for name, value in (("--adapt", args.adapt), ("--latent-steps", args.latent_steps), ("--refine", args.refine)):
         if value < 0:

@@ -78,7 +78,7 @@ def _comparable(options: dict) -> dict:
 
 
 def _same_job(report: dict, job: PairJob, options, checkpoint: Path) -> bool:
-    from ud2e.match.matcher import MatchOptions
+    from ud2e.match.options import MatchOptions
 
     mine = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()}
     theirs = {**asdict(MatchOptions()), **report.get("options", {})}

@@ -21,10 +21,10 @@ import torch
 from tqdm import tqdm
 
 from ud2e.config import LossWeights
-from ud2e.nn.model import UD2ENet
 from ud2e.core.objective import compute_objective
 from ud2e.core.optim import PlainAdam
 from ud2e.core.prepare import PreparedBatch
+from ud2e.nn.model import UD2ENet
 
 __all__ = ["AdaptResult", "adapt_network"]
 

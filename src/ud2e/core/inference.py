@@ -17,10 +17,10 @@ import torch
 from torch import Tensor
 
 from ud2e.config import GeometryConfig
+from ud2e.core.prepare import PreparedBatch, prepare_batch
 from ud2e.deform.assignment import Anchors, full_resolution_anchors, knn_anchors
 from ud2e.deform.embedded import apply_embedded_deformation
 from ud2e.mesh.decimate import Decimation, decimate_mesh
-from ud2e.core.prepare import PreparedBatch, prepare_batch
 
 
 @dataclass(frozen=True)

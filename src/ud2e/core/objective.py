@@ -19,6 +19,7 @@ import torch
 from torch import Tensor
 
 from ud2e.config import LossWeights
+from ud2e.core.prepare import PreparedBatch
 from ud2e.deform.assignment import anchors_from_nearest
 from ud2e.deform.embedded import apply_embedded_deformation
 from ud2e.losses.arap import arap_loss
@@ -33,7 +34,6 @@ from ud2e.losses.functional_map import (
 )
 from ud2e.losses.laplacian import laplacian_loss
 from ud2e.losses.mmd import bounded_mmd_loss
-from ud2e.core.prepare import PreparedBatch
 
 Phase = Literal["cycle", "chamfer"]
 TERMS = ("chamfer", "cycle", "edge", "laplacian", "arap", "mmd", "orthogonality", "commutativity", "bijectivity",

@@ -29,16 +29,16 @@ from typing import Any, Literal, get_args
 import numpy as np
 import torch
 
-from ud2e.core.adapt import adapt_network
 from ud2e.config import GeometryConfig, RunConfig
+from ud2e.core.adapt import adapt_network
+from ud2e.core.inference import PreparedShape, full_resolution_source_anchors, predict_pair, prepare_shape
+from ud2e.core.metrics import chamfer_error, deformation_error, nearest_target_vertex, projection_error
+from ud2e.core.route import SpectralSettings, refine_route
 from ud2e.data.pairs import faust_pairs, sample_pairs
 from ud2e.data.shape import correspondence_pairs
 from ud2e.deform.assignment import Anchors
 from ud2e.deform.embedded import NodeTransforms
 from ud2e.mesh.geodesic import METHOD_NOTES, GeodesicSolver, mesh_area
-from ud2e.core.inference import PreparedShape, full_resolution_source_anchors, predict_pair, prepare_shape
-from ud2e.match.matcher import MatchOptions, refine_route
-from ud2e.core.metrics import chamfer_error, deformation_error, nearest_target_vertex, projection_error
 from ud2e.nn.model import UD2ENet
 
 PairSelection = Literal["intra", "inter", "all"]
@@ -66,7 +66,7 @@ class EvaluationOptions:
         adapt_steps: also evaluate the model fine-tuned on each pair for this many steps (`ud2e.core.adapt`, what
             `ud2e match --adapt` does), as the method "adapted" (0: not evaluated).
         adapt_lr: the learning rate of that fine-tuning.
-        spectral_k: also evaluate `ud2e match`'s default route with K eigenfunctions (`ud2e.match.matcher.refine_route`:
+        spectral_k: also evaluate `ud2e match`'s default route with K eigenfunctions (`ud2e.core.route.refine_route`:
             anchored ZoomOut, the deformation refitted to the map) as the method "default_route" (0: not
             evaluated); its geodesic error is that of its own map, not of the deformation's nearest vertices.
     """
@@ -246,7 +246,7 @@ def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict,
     if options.spectral_k:
         transforms = NodeTransforms(*(t.detach().cpu() for t in output.transforms_st))
         route = refine_route(a["prepared"], b["prepared"], model_deformed, transforms,
-                             MatchOptions(spectral_k=options.spectral_k, picture=False))
+                             SpectralSettings(k=options.spectral_k))
         deformed["default_route"], maps["default_route"] = route.deformed, route.correspondence
     return deformed, maps
 
@@ -392,8 +392,8 @@ def evaluate_checkpoint(
     Returns:
         The report of `evaluate_model` plus "checkpoint" {"path", "step", "config"}.
     """
-    from ud2e.core.checkpoint import load_checkpoint
     from ud2e.config import config_to_dict
+    from ud2e.core.checkpoint import load_checkpoint
 
     options.validate()
     check_ground_truth(dataset)

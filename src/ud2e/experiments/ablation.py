@@ -21,8 +21,8 @@ from typing import Any
 
 import torch
 
-from ud2e.core.checkpoint import load_checkpoint
 from ud2e.config import RunConfig, config_to_dict
+from ud2e.core.checkpoint import load_checkpoint
 from ud2e.evaluate.evaluation import EvaluationOptions, check_ground_truth, evaluate_checkpoint, write_report
 
 VARIANTS: tuple[tuple[str, str], ...] = (

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ud2e.match.matcher import Matcher, MatchOptions, default_checkpoint
-from ud2e.match.files import write_match_result
 from ud2e.core.metrics import deformation_error, projection_error
+from ud2e.match.files import write_match_result
+from ud2e.match.matcher import Matcher, default_checkpoint
+from ud2e.match.options import MatchOptions
 from ud2e.outputs import check_output_folder
 
 

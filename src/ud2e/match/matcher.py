@@ -29,112 +29,40 @@ import time
 from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 import torch
 import trimesh
 from scipy.spatial import cKDTree
 
+from ud2e.config import RunConfig
 from ud2e.core.adapt import adapt_network
 from ud2e.core.checkpoint import load_checkpoint
-from ud2e.config import RunConfig
-from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
-from ud2e.deform.fit import fit_to_goals
 from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
-from ud2e.match.maps import carry_attributes
+from ud2e.core.route import RouteOutcome, refine_route, refine_spectrally, representative_rows
+from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.mesh.checks import largest_component_share, orientation_warnings
+from ud2e.match.maps import carry_attributes
+from ud2e.match.options import MatchOptions
+from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
+from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh, farthest_point_subsample
 from ud2e.mesh.decimate import Decimation
-from ud2e.mesh.frame import human_scale, input_scale, up_axis_rotation, validate_frame, yaw_rotation
+from ud2e.mesh.frame import input_scale, up_axis_rotation, yaw_rotation
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.map_orientation import orientation_score
-from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
-                               refine_map_through_decimation)
 from ud2e.nn.model import UD2ENet
-from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
 
-__all__ = ["MatchOptions", "MatchResult", "Matcher", "RouteOutcome", "default_checkpoint", "human_scale", "refine_route"]
+__all__ = ["MatchResult", "Matcher", "default_checkpoint"]
 
 REPORT_FORMAT = "ud2e-match-v2"
 DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
 WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
-DEFAULT_SPECTRAL_K = 70  # the default route's eigenfunctions: about 5 s a 7k-vertex pair on 2 threads (README)
-DEFAULT_SPECTRAL_SAMPLES = 1000
 
 
 def default_checkpoint() -> Path:
     """Path of the bundled checkpoint `ud2e/assets/ud2e_synth_cpu.pt` (it may not exist yet)."""
     return Path(str(importlib.resources.files("ud2e") / "assets" / "ud2e_synth_cpu.pt"))
-
-
-@dataclass(frozen=True)
-class MatchOptions:
-    """What `Matcher.match` does beyond the network's prediction.
-
-    Attributes:
-        template: watertight mesh to match through (real scans), or None for a direct match.
-        adapt_steps: Adam steps fine-tuning a copy of the network on the pair (`ud2e.core.adapt`; 0: off).
-        adapt_lr: their learning rate.
-        latent_steps: Adam steps on the target's global feature h_t (0: off).
-        latent_lr: their learning rate.
-        refine_steps: Adam steps on the node transforms (0: off).
-        refine_lr: their learning rate.
-        arap_weight: ARAP weight of the refinement; None takes the checkpoint's `LossWeights.arap`.
-        partial: one-sided Chamfer from the target (scans with holes) in both stages.
-        seed: seeds the randomized Graclus of every hierarchy.
-        picture: render match.png (when saved).
-        up_axis: the up axis of the source and the template ("y", "z", "x", "-y", "-z", "-x"), rotated onto
-            the network's +Y (`ud2e.mesh.frame`).
-        target_up_axis: the target's up axis; None: `up_axis`.
-        units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
-        spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`: ZoomOut
-            seeded by the deformation's map and anchored to the deformed source; 0: off, the network alone).
-            The correspondence then comes from it.
-        spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
-        spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
-            ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
-        turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
-            the network and scored by its refined map's orientation score; the best is kept (for bodies that
-            do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
-    """
-
-    template: Path | None = None
-    adapt_steps: int = 0
-    adapt_lr: float = 1e-3
-    latent_steps: int = 0
-    latent_lr: float = 1e-2
-    refine_steps: int = 0
-    refine_lr: float = 2e-3
-    arap_weight: float | None = None
-    partial: bool = False
-    seed: int = 0
-    picture: bool = True
-    up_axis: str = "y"
-    target_up_axis: str | None = None
-    units: str = "auto"
-    spectral_k: int = DEFAULT_SPECTRAL_K
-    spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
-    spectral_anchor: float = ANCHOR_WEIGHT
-    turns: int = 1
-
-    def __post_init__(self) -> None:
-        if self.spectral_k < 0 or (self.spectral_k and self.spectral_k < 4) or self.spectral_samples < 10:
-            raise ValueError(f"spectral_k must be 0 (off) or >= 4 and spectral_samples >= 10, got "
-                             f"{self.spectral_k} and {self.spectral_samples}")
-        if isinstance(self.turns, bool) or not isinstance(self.turns, int) or self.turns < 1:
-            raise ValueError(f"turns must be an int >= 1, got {self.turns!r}")
-        if self.turns > 1 and (self.spectral_k == 0 or self.template is not None):
-            raise ValueError("turns > 1 scores each turn by its spectral map: it needs spectral_k > 0 and no template")
-        if not (np.isfinite(self.spectral_anchor) and self.spectral_anchor >= 0):
-            raise ValueError(f"spectral_anchor must be a finite number >= 0, got {self.spectral_anchor}")
-        if self.partial and self.adapt_steps > 0:
-            raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
-                             "combined with --partial / partial=True")
-        validate_frame(self.up_axis, self.units)
-        if self.target_up_axis is not None:
-            validate_frame(self.target_up_axis, self.units, what="target_up_axis")
 
 
 @dataclass(frozen=True)
@@ -348,12 +276,12 @@ class Matcher:
         scoring = replace(options, adapt_steps=0, latent_steps=0, refine_steps=0, turns=1,
                           spectral_k=min(TURN_SCORE_K, options.spectral_k), spectral_samples=TURN_SCORE_SAMPLES)
         spare = dict.fromkeys(("network", "adapt", "latent", "refine", "deformation"), 0.0)
-        rows = _representatives(src)
+        rows = representative_rows(src)
         bases, samples, candidates = None, None, []
         for turn in np.arange(turns) * 360.0 / turns:
             turned, _ = self._turn(tgt, tgt_mesh, float(turn), np.eye(3), options)
             deformed, _, _ = self._deform(src, turned, scoring, spare)
-            refined, _ = _refine_spectrally(src, turned, deformed, scoring, both_ways=False, source_rows=rows,
+            refined, _ = refine_spectrally(src, turned, deformed, scoring.spectral, both_ways=False, source_rows=rows,
                                             bases=bases, samples=samples)
             bases, samples = refined.bases, refined.samples
             at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
@@ -376,7 +304,7 @@ class Matcher:
         deformed, stages, transforms = self._deform(src, tgt, options, timings)
         if options.spectral_k == 0:
             return deformed, stages, None
-        route = refine_route(src, tgt, deformed, transforms, options, tgt_scale=tgt_scale)
+        route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=tgt_scale)
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
         return deformed, stages, route
@@ -459,7 +387,7 @@ class Matcher:
                                   "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
             route = None
             if options.spectral_k > 0:
-                route = refine_route(src, tgt, deformed, None, options, tgt_scale=tgt_scale)
+                route = refine_route(src, tgt, deformed, None, options.spectral, tgt_scale=tgt_scale)
                 timings["spectral"] += route.seconds["spectral"]
         if route is None:
             correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
@@ -508,166 +436,10 @@ class Matcher:
         return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report, refined_t2s)
 
 
-# A final map whose orientation score is below this is doubtful. Measured on the 35 FAUST benchmark pairs (bundled
-# model): all 6 pairs above geodesic x100 7 scored below it (-0.51 to 0.56), and 5 of the 29 right ones (0.51 to
-# 0.60); 36 targets turned by 90, 135 or 180 degrees scored at most 0.58 where the match went wrong.
-ORIENTATION_DOUBT = 0.6
-
-
-class RouteOutcome(NamedTuple):
-    """What `refine_route` returns (positions in the network's frame, the target's working units).
-
-    Attributes:
-        deformed: (V, 3) the source deformed: refitted to the refined map, or the network's when not refitted.
-        correspondence: (V,) target vertex of every source vertex.
-        target_to_source: (W,) the refinement's map the other way, or None (refitted: read the deformation).
-        report: the "spectral" and "fit" sections of report.json (empty when the refinement failed).
-        warnings: one line each.
-        seconds: {"spectral": ..., "fit": ...}.
-    """
-
-    deformed: np.ndarray
-    correspondence: np.ndarray
-    target_to_source: np.ndarray | None
-    report: dict
-    warnings: list
-    seconds: dict
-
-
-def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, transforms: NodeTransforms | None,
-                 options: MatchOptions, *, tgt_scale: float = 1.0) -> RouteOutcome:
-    """The default route after the deformation: ZoomOut anchored to the deformed source (`_refine_spectrally`);
-    with the deformation's node `transforms`, those refitted to the refined map and the map read once more,
-    anchored to the refitted deformation. A shape without a usable eigenbasis keeps the network's map, warned.
-
-    Args:
-        src, tgt: the prepared source and target (network frame).
-        deformed: (V, 3) the full-resolution source deformed by the network, in tgt's frame.
-        transforms: the node transforms that deformed it, or None to leave the deformation as it is (the
-            template route).
-        options: spectral_k (> 0), spectral_samples, spectral_anchor.
-        tgt_scale: the target's unit scale (report distances in the target's own units).
-    """
-    network_map = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
-    clock = time.perf_counter()
-    fit = transforms is not None  # the deformation is refitted to tell the map's story
-    rows = _representatives(src) if fit else None
-    report: dict = {}
-    try:
-        refined, report["spectral"] = _refine_spectrally(src, tgt, deformed, options, both_ways=not fit,
-                                                         source_rows=rows)
-    except ValueError as err:  # a triangle soup or a degenerate shape: no usable eigenbasis
-        seconds = {"spectral": time.perf_counter() - clock, "fit": 0.0}
-        return RouteOutcome(deformed, network_map, None, {},
-                            [f"{err}; the network's map is kept (as with --network-only)"], seconds)
-    seconds = {"spectral": time.perf_counter() - clock}
-    clock = time.perf_counter()
-    correspondence, t2s = refined.source_to_target, refined.target_to_source
-    if fit:  # target -> source then comes from the refitted deformation, like the network's
-        at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
-        refitted, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
-        if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
-            anchor = None
-            if options.spectral_anchor > 0:
-                anchor = anchor_features(refitted, src.faces, tgt.verts, options.spectral_anchor)
-            correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
-        # else: refined between decimations (large inputs): the map stays
-        report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
-        deformed = refitted
-    _score_orientation(report["spectral"], src, tgt, correspondence, network_map)
-    seconds["fit"] = time.perf_counter() - clock
-    return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds)
-SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
 TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")
 TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
 TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
-SPECTRAL_CONNECTED = 0.99  # the refinement needs one piece holding this share of the vertices (not a soup)
-SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
-
-
-def _refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, options: MatchOptions, *,
-                       both_ways: bool = True, source_rows: np.ndarray | None = None,
-                       bases: tuple | None = None, samples: tuple | None = None) -> tuple[SpectralMap, dict]:
-    """ZoomOut seeded by the deformation's target -> source map and anchored to the deformed source, on bases
-    of the decimated meshes read at full resolution (or, for inputs above SPECTRAL_FULL_RESOLUTION vertices,
-    between the decimated meshes, and then `source_rows` is ignored); what the report says about it. Positions
-    in the network's frame."""
-    for role, shape in (("source", src), ("target", tgt)):
-        share = largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
-        if share < SPECTRAL_CONNECTED:
-            raise ValueError(f"spectral refinement failed: the {role} is not one connected surface (its largest "
-                             f"piece holds {100 * share:.1f}% of the decimated vertices)")
-    seed = cKDTree(deformed).query(tgt.verts)[1].astype(np.int64)
-    full = max(len(src.verts), len(tgt.verts)) <= SPECTRAL_FULL_RESOLUTION
-    s_dec, t_dec = src.decimation, tgt.decimation
-    settings = {"k": options.spectral_k, "samples": options.spectral_samples if samples is None else samples,
-                "step": SPECTRAL_STEP,
-                "anchor": deformed if options.spectral_anchor > 0 else None,
-                "anchor_weight": options.spectral_anchor or ANCHOR_WEIGHT}
-    try:
-        if full:
-            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed,
-                                            source_coarse=(s_dec.verts, s_dec.faces),
-                                            target_coarse=(t_dec.verts, t_dec.faces), both_ways=both_ways,
-                                            source_rows=source_rows, bases=bases, **settings)
-        else:
-            refined = refine_map_through_decimation(
-                src.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt.verts,
-                (t_dec.verts, t_dec.faces, t_dec.vertex_map), seed, **settings)
-    except (ValueError, RuntimeError) as err:  # eigsh on a degenerate or disconnected shape
-        raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
-    info = {"k": int(refined.fmap.shape[0]), "samples": options.spectral_samples, "step": SPECTRAL_STEP,
-            "anchor_weight": options.spectral_anchor,
-            "resolution": ("full (bases of the decimated meshes, interpolated)" if full
-                           else "decimated meshes, carried to full resolution"),
-            "seconds": {name: round(value, 4) for name, value in refined.seconds.items()}}
-    return refined, info
-
-
-def _score_orientation(info: dict, src: PreparedShape, tgt: PreparedShape, final_map: np.ndarray,
-                       network_map: np.ndarray) -> None:
-    """Put the orientation scores of the final and of the network's map into the spectral report `info`."""
-    info["orientation_score"] = info["network_orientation_score"] = None
-    if len(tgt.faces):
-        info["orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces, final_map)
-        info["network_orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
-                                                              network_map)
-    info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
-                                "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
-
-
-def _representatives(src: PreparedShape) -> np.ndarray:
-    """The full-resolution vertex nearest to every decimated vertex of a prepared shape."""
-    return cKDTree(src.verts).query(src.decimation.verts)[1].astype(np.int64)
-
-
-def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, at_rows: np.ndarray,
-                rows: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, dict]:
-    """The node transforms refitted (from the network's) so that every decimated source vertex reaches the
-    target vertex the refined map gives its representative `rows` (`at_rows`; `ud2e.deform.fit`); the
-    full-resolution source they deform (the network's frame) and the ARAP residuals, in the target's units."""
-    p = src.prepared
-    # Each decimated vertex goes where the map sends its representative, plus the offset between the two (QEM
-    # moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
-    goals = tgt.verts[at_rows] + (src.decimation.verts - src.verts[rows]) - tgt.center
-    fitted = fit_to_goals(p.verts.numpy(), p.nodes.numpy(), p.anchors, p.graph_edge_index.numpy(), transforms,
-                          goals)
-    with torch.no_grad():
-        refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
-    info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale}
-    return refitted.numpy().astype(np.float64), info
-
-
-def _map_gaps(network: np.ndarray, refitted: np.ndarray, mapped: np.ndarray, tgt_scale: float) -> dict:
-    """How far the deformed source lies from the target vertices the final map names, before and after."""
-    def gap(positions):
-        return float(np.linalg.norm(positions - mapped, axis=1).mean() / tgt_scale)
-
-    return {"map_gap_before": gap(network), "map_gap_after": gap(refitted),
-            "note": "map_gap: mean distance (target units) from each deformed source vertex to the target vertex "
-                    "the final map gives it, with the network's node transforms (before) and with those "
-                    "refitted to the refined map with ARAP (after); arap: mean eq. 2 residual over graph edges"}
 
 
 def _angle_between(a: float, b: float) -> float:
@@ -679,15 +451,6 @@ def _turn_warnings(info: dict) -> list[str]:
         return []
     return [f"the turn of the target is uncertain: {info['chosen_deg']:g} degrees scored only {info['margin']:.2f} "
             f"above a turn {TURN_RIVAL_DEGREES:g} degrees or more away (front and back may be swapped)"]
-
-
-def _orientation_warnings(info: dict) -> list[str]:
-    score = info.get("orientation_score")
-    if score is None or score >= ORIENTATION_DOUBT:
-        return []
-    return [f"the map may be wrong: it keeps the surface's orientation poorly (score {score:+.2f}, below "
-            f"{ORIENTATION_DOUBT}; right matches of bodies score 0.6-0.8): a target turned away from +Z, swapped "
-            f"limbs or a mirrored map; if the target does not face +Z, try --turns 8"]
 
 
 def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:

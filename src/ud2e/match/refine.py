@@ -24,13 +24,13 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor
 
+from ud2e.core.optim import PlainAdam
 from ud2e.deform.assignment import Anchors
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.deform.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
 from ud2e.losses.arap import arap_loss
 from ud2e.losses.chamfer import chamfer_distance
 from ud2e.nn.model import GraphInputs, UD2ENet
-from ud2e.core.optim import PlainAdam
 
 __all__ = ["LatentResult", "RefineResult", "alignment_chamfer", "optimize_target_latent", "refine_node_transforms"]
 

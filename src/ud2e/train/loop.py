@@ -38,11 +38,11 @@ import torch.distributed as dist
 from torch import Tensor
 from torch.utils.data import DataLoader
 
-from ud2e.core.checkpoint import capture_rng, load_checkpoint, remove_stale_temporaries, restore_rng, save_checkpoint
 from ud2e.config import RunConfig, TrainConfig, save_config
-from ud2e.train.pair_stream import PairStream, identity_collate, worker_init
-from ud2e.nn.model import UD2ENet, count_parameters
+from ud2e.core.checkpoint import capture_rng, load_checkpoint, remove_stale_temporaries, restore_rng, save_checkpoint
 from ud2e.core.objective import TERMS, compute_objective
+from ud2e.nn.model import UD2ENet, count_parameters
+from ud2e.train.pair_stream import PairStream, identity_collate, worker_init
 from ud2e.train.validation import ValidationSet, validate
 
 LOG_COLUMNS = ("step", "pairs", "phase", "time_s", *TERMS, "total")

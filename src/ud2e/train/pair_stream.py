@@ -17,10 +17,10 @@ import torch
 from torch.utils.data import Dataset
 
 from ud2e.config import GeometryConfig
+from ud2e.core.prepare import PreparedBatch, prepare_batch
 from ud2e.data.curriculum import PairCurriculum, distance_field_descriptor, nearest_shapes
 from ud2e.mesh.decimate import decimate_mesh
 from ud2e.mesh.spectral import SpectralBasis, laplace_beltrami_basis
-from ud2e.core.prepare import PreparedBatch, prepare_batch
 
 
 # Width of the curriculum's neighbour lists (past it, pairs are uniform).

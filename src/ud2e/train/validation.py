@@ -14,11 +14,11 @@ import numpy as np
 import torch
 
 from ud2e.config import LossWeights, RunConfig
-from ud2e.data.shape import correspondence_pairs
 from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
 from ud2e.core.metrics import deformation_error, projection_error
-from ud2e.nn.model import UD2ENet
 from ud2e.core.objective import compute_objective
+from ud2e.data.shape import correspondence_pairs
+from ud2e.nn.model import UD2ENet
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,87 @@
+"""What `Matcher.match` does beyond the network's prediction (`ud2e match`'s options)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ud2e.core.route import DEFAULT_SPECTRAL_K, DEFAULT_SPECTRAL_SAMPLES, SpectralSettings
+from ud2e.mesh.frame import validate_frame
+from ud2e.mesh.zoomout import ANCHOR_WEIGHT
+
+__all__ = ["MatchOptions"]
+
+
+@dataclass(frozen=True)
+class MatchOptions:
+    """What `Matcher.match` does beyond the network's prediction.
+
+    Attributes:
+        template: watertight mesh to match through (real scans), or None for a direct match.
+        adapt_steps: Adam steps fine-tuning a copy of the network on the pair (`ud2e.core.adapt`; 0: off).
+        adapt_lr: their learning rate.
+        latent_steps: Adam steps on the target's global feature h_t (0: off).
+        latent_lr: their learning rate.
+        refine_steps: Adam steps on the node transforms (0: off).
+        refine_lr: their learning rate.
+        arap_weight: ARAP weight of the refinement; None takes the checkpoint's `LossWeights.arap`.
+        partial: one-sided Chamfer from the target (scans with holes) in both stages.
+        seed: seeds the randomized Graclus of every hierarchy.
+        picture: render match.png (when saved).
+        up_axis: the up axis of the source and the template ("y", "z", "x", "-y", "-z", "-x"), rotated onto
+            the network's +Y (`ud2e.mesh.frame`).
+        target_up_axis: the target's up axis; None: `up_axis`.
+        units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
+        spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`: ZoomOut
+            seeded by the deformation's map and anchored to the deformed source; 0: off, the network alone).
+            The correspondence then comes from it.
+        spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
+        spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
+            ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
+        turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
+            the network and scored by its refined map's orientation score; the best is kept (for bodies that
+            do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
+    """
+
+    template: Path | None = None
+    adapt_steps: int = 0
+    adapt_lr: float = 1e-3
+    latent_steps: int = 0
+    latent_lr: float = 1e-2
+    refine_steps: int = 0
+    refine_lr: float = 2e-3
+    arap_weight: float | None = None
+    partial: bool = False
+    seed: int = 0
+    picture: bool = True
+    up_axis: str = "y"
+    target_up_axis: str | None = None
+    units: str = "auto"
+    spectral_k: int = DEFAULT_SPECTRAL_K
+    spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
+    spectral_anchor: float = ANCHOR_WEIGHT
+    turns: int = 1
+
+    def __post_init__(self) -> None:
+        if self.spectral_k < 0 or (self.spectral_k and self.spectral_k < 4) or self.spectral_samples < 10:
+            raise ValueError(f"spectral_k must be 0 (off) or >= 4 and spectral_samples >= 10, got "
+                             f"{self.spectral_k} and {self.spectral_samples}")
+        if isinstance(self.turns, bool) or not isinstance(self.turns, int) or self.turns < 1:
+            raise ValueError(f"turns must be an int >= 1, got {self.turns!r}")
+        if self.turns > 1 and (self.spectral_k == 0 or self.template is not None):
+            raise ValueError("turns > 1 scores each turn by its spectral map: it needs spectral_k > 0 and no template")
+        if not (np.isfinite(self.spectral_anchor) and self.spectral_anchor >= 0):
+            raise ValueError(f"spectral_anchor must be a finite number >= 0, got {self.spectral_anchor}")
+        if self.partial and self.adapt_steps > 0:
+            raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
+                             "combined with --partial / partial=True")
+        validate_frame(self.up_axis, self.units)
+        if self.target_up_axis is not None:
+            validate_frame(self.target_up_axis, self.units, what="target_up_axis")
+
+    @property
+    def spectral(self) -> SpectralSettings:
+        """The default route's settings (`ud2e.core.route.refine_route`)."""
+        return SpectralSettings(self.spectral_k, self.spectral_samples, self.spectral_anchor)

@@ -1,0 +1,70 @@
+"""Tests of ud2e.core.route: the default route after the deformation, on prepared shapes without a network."""
+
+import numpy as np
+import pytest
+import torch
+
+from ud2e.config import GeometryConfig
+from ud2e.core.inference import prepare_shape
+from ud2e.core.route import SpectralSettings, refine_route
+from ud2e.deform.embedded import identity_transforms
+from ud2e.match.options import MatchOptions
+from ud2e.mesh.zoomout import ANCHOR_WEIGHT
+from tests.mesh.test_zoomout import bumpy_body
+
+SMALL = SpectralSettings(k=16, samples=150)
+
+
+def _prepared(verts, faces, seed=0):
+    return prepare_shape(verts, faces, GeometryConfig(decimate_to=300), generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.fixture(scope="module")
+def body():
+    verts, faces, _ = bumpy_body(3)  # 642 vertices, no symmetry
+    return _prepared(verts, faces)
+
+
+def test_match_options_hand_the_route_their_settings():
+    """`ud2e evaluate` builds SpectralSettings(k=...) where `ud2e match` passes MatchOptions.spectral: the
+    defaults of the two must be one route."""
+    assert MatchOptions().spectral == SpectralSettings()
+    assert SpectralSettings() == (70, 1000, ANCHOR_WEIGHT)
+    chosen = MatchOptions(spectral_k=16, spectral_samples=150, spectral_anchor=2.0).spectral
+    assert chosen == SpectralSettings(k=16, samples=150, anchor=2.0)
+
+
+def test_onto_itself_the_refitted_route_stays_the_identity(body):
+    """Identity deformation onto an identical copy: the refined map is the identity, the refit asks for no
+    motion, the orientation is kept and nothing is warned about."""
+    num_nodes = len(body.prepared.nodes)
+    route = refine_route(body, body, body.verts.copy(), identity_transforms(num_nodes), SMALL)
+    np.testing.assert_array_equal(route.correspondence, np.arange(len(body.verts)))
+    np.testing.assert_allclose(route.deformed, body.verts, atol=1e-5)
+    assert route.target_to_source is None  # refitted: the other way comes from the deformation
+    assert route.report["spectral"]["k"] == 16 and route.report["spectral"]["orientation_score"] == pytest.approx(1.0)
+    assert route.report["fit"]["map_gap_after"] < 1e-5
+    assert route.warnings == [] and set(route.seconds) == {"spectral", "fit"}
+
+
+def test_without_transforms_the_route_gives_both_maps_and_keeps_the_deformation(body):
+    """The template route passes no transforms: both maps come from ZoomOut and the deformation is untouched."""
+    deformed = body.verts + 1e-3
+    route = refine_route(body, body, deformed, None, SMALL)
+    every = np.arange(len(body.verts))
+    np.testing.assert_array_equal(route.correspondence, every)
+    np.testing.assert_array_equal(route.target_to_source, every)
+    assert route.deformed is deformed and "fit" not in route.report
+
+
+def test_a_triangle_soup_keeps_the_network_map_with_a_warning(body):
+    """No usable eigenbasis (pieces, not a surface): the nearest-vertex map of the deformation, warned."""
+    rng = np.random.default_rng(0)
+    soup_verts = rng.normal(size=(300, 3))
+    soup = _prepared(soup_verts, np.arange(300).reshape(100, 3))
+    route = refine_route(body, soup, body.verts, None, SMALL)
+    nearest = np.argmin(np.linalg.norm(body.verts[:, None] - soup_verts[None], axis=2), axis=1)
+    np.testing.assert_array_equal(route.correspondence, nearest)
+    (line,) = route.warnings
+    assert "not one connected surface" in line and "network's map is kept" in line
+    assert route.report == {} and route.target_to_source is None
