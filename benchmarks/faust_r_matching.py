@@ -29,7 +29,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import trimesh
 from scipy.spatial import cKDTree
 
 from ud2e.data.datasets import FaustRemeshed

@@ -1,7 +1,5 @@
 """Applications with a network that has the lookup stage: interpolation ends on the matches."""
 
-import dataclasses
-
 import numpy as np
 import torch
 import trimesh

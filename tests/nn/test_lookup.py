@@ -8,7 +8,6 @@ import torch
 from tests.synthetic_pairs import TINY_MODEL
 from ud2e.config import GeometryConfig
 from ud2e.core.prepare import prepare_batch
-from ud2e.mesh.hierarchy import build_hierarchy
 from ud2e.nn.lookup import attend_target
 from ud2e.nn.model import UD2ENet
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 from typing import NamedTuple, get_args
 
 import torch
-from jaxtyping import Float, Int
+from jaxtyping import Float
 from torch import Tensor, nn
 
 from ud2e.config import ModelConfig, Variant
