@@ -45,7 +45,11 @@ def allowed(floor: str) -> set[str]:
         return LAYERS | {"core", "config", "outputs", floor}
     if floor == "experiments":
         return LAYERS | FLOWS | {"core", "config", "outputs", "experiments"}
-    return LAYERS | FLOWS | {"core", "config", "outputs", "experiments", "cli", "__version__"}  # cli, root
+    if floor == "__main__":
+        return {"cli"}
+    if floor in ROOT_MODULES:  # config and outputs serve every floor, so they stand on none
+        return set()
+    return LAYERS | FLOWS | {"core", "config", "outputs", "experiments", "cli", "__version__"}  # cli
 
 
 def _modules():
@@ -55,7 +59,7 @@ def _modules():
 @pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(PACKAGE)))
 def test_imports_point_down(path):
     rel = path.relative_to(PACKAGE)
-    floor = rel.parts[0] if len(rel.parts) > 1 else "root"
+    floor = rel.parts[0] if len(rel.parts) > 1 else path.stem
     bad = sorted(m for m in ud2e_imports(path) if _part(m) not in allowed(floor))
     if floor in GEOMETRY:
         bad += sorted(m for m in ud2e_imports(path) if _part(m) == "nn")
