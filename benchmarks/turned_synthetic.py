@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ud2e.core.metrics import deformation_error
 from ud2e.data.spec import open_dataset
 from ud2e.match import Matcher, MatchOptions, default_checkpoint
 from ud2e.mesh.frame import yaw_rotation
@@ -32,14 +33,6 @@ from ud2e.mesh.geodesic import normalized_pair_distances
 GEO_ROWS = 300
 LIMB_SWAP = 20.0  # a pair above this C_De (cm) has swapped or lost a limb
 ROUTES = {"ud2e --network-only": {"spectral_k": 0}, "ud2e (default route)": {}, "ud2e --turns 4": {"turns": 4}}
-
-
-def row_errors(source_rows: np.ndarray, target_rows: np.ndarray, source_to_target: np.ndarray,
-               target_verts: np.ndarray) -> np.ndarray:
-    """Per ground-truth row k, the distance between where the map sends the source's row-k vertex and the
-    target's row-k vertex (the target's units)."""
-    mapped = source_to_target[source_rows]
-    return np.linalg.norm(target_verts[mapped] - target_verts[target_rows], axis=1)
 
 
 def seeded_pairs(count: int, num_shapes: int, seed: int) -> list[tuple[int, int]]:
@@ -69,7 +62,8 @@ def main() -> None:
             for name, options in ROUTES.items():
                 result = matcher.match((src.verts.astype(np.float64), src.faces), (turned, tgt.faces),
                                        MatchOptions(picture=False, **options))
-                cm = 100 * row_errors(src.gt_index, tgt.gt_index, result.correspondence, tgt.verts).mean()
+                mapped_verts = tgt.verts[result.correspondence]  # C_De of the map: each source vertex at its match
+                cm = 100 * deformation_error(mapped_verts, tgt.verts, src.gt_index, tgt.gt_index)
                 mapped = result.correspondence[src.gt_index[rows]]
                 geo = 100 * normalized_pair_distances(tgt.verts, tgt.faces, mapped, tgt.gt_index[rows])[0].mean()
                 results.setdefault((turn, name), []).append((cm, geo))

@@ -47,3 +47,19 @@ def test_bad_ground_truth_rows():
         projection_error(DEFORMED, TARGET, GT_SRC[:0], GT_TGT[:0])
     with pytest.raises(TypeCheckError):  # rows of different lengths: the annotation, checked under the test hook
         deformation_error(DEFORMED, TARGET, GT_SRC, GT_TGT[:2])
+
+
+
+def test_a_right_map_onto_a_renumbered_copy_has_no_error_through_the_rows():
+    """Two bodies decimated each on its own number their vertices differently: a map that is right scores 0
+    through the ground-truth rows, where comparing vertex k with vertex k (the bug of an earlier screen) does
+    not (benchmarks/turned_synthetic.py scores maps this way)."""
+    verts = np.random.default_rng(1).normal(size=(200, 3))
+    perm = np.random.default_rng(0).permutation(len(verts))
+    target = verts[perm]  # target vertex m is source vertex perm[m]
+    rows_src, rows_tgt = np.arange(len(verts)), np.argsort(perm)  # row k: source k, target argsort(perm)[k]
+    right = np.argsort(perm)  # the true map, source vertex -> target vertex
+    assert deformation_error(target[right], target, rows_src, rows_tgt) == pytest.approx(0.0)
+    assert np.linalg.norm(target[right] - target, axis=1).mean() > 0.1  # vertex k against vertex k
+    wrong = np.roll(right, 1)
+    assert deformation_error(target[wrong], target, rows_src, rows_tgt) > 0.01
