@@ -187,6 +187,16 @@ def source_anchors(src: PreparedShape, geometry: GeometryConfig) -> Anchors:
     return full_resolution_source_anchors(src)
 
 
+def _pair(cache: _ShapeCache, i: int, j: int,
+          geometry: GeometryConfig) -> tuple[dict, dict, np.ndarray, np.ndarray]:
+    """Shapes i and j from the cache, their ground-truth rows, and i's full-resolution anchors (made once)."""
+    a, b = cache.get(i), cache.get(j)
+    gs, gt = correspondence_pairs(a["shape"], b["shape"])
+    if a["anchors"] is None:
+        a["anchors"] = source_anchors(a["prepared"], geometry)
+    return a, b, gs, gt
+
+
 def identity_deformed(src: PreparedShape, tgt: PreparedShape) -> np.ndarray:
     """The identity baseline: the source unchanged, centred where the network centres it (target's frame)."""
     return src.verts - src.center + tgt.center
@@ -299,10 +309,7 @@ def evaluate_model(
                dynamic_ncols=True)
     for i, j in pairs:
         t0 = time.perf_counter()
-        a, b = cache.get(i), cache.get(j)
-        gs, gt = correspondence_pairs(a["shape"], b["shape"])
-        if a["anchors"] is None:
-            a["anchors"] = source_anchors(a["prepared"], config.geometry)
+        a, b, gs, gt = _pair(cache, i, j, config.geometry)
         t1 = time.perf_counter()
         deformed, maps = _predict(model, config, a, b, options)
         t2 = time.perf_counter()
@@ -326,10 +333,7 @@ def evaluate_model(
     t_pairs = time.perf_counter() - t_start
     for j in others:
         t0 = time.perf_counter()
-        a, b = cache.get(template), cache.get(j)
-        gs, gt = correspondence_pairs(a["shape"], b["shape"])
-        if a["anchors"] is None:
-            a["anchors"] = source_anchors(a["prepared"], config.geometry)
+        a, b, gs, gt = _pair(cache, template, j, config.geometry)
         t1 = time.perf_counter()
         deformed, _ = _predict(model, config, a, b, options)
         t2 = time.perf_counter()
