@@ -13,7 +13,7 @@ import sys
 from ud2e import __version__
 from ud2e.cli.common import DefaultsHelpFormatter, UsageError
 
-COMMANDS = ("demo", "match", "synth", "teach", "train", "self-train", "retrieve", "transfer", "interpolate", "evaluate", "ablate")
+COMMANDS = ("demo", "match", "synth", "teach", "train", "self-train", "train-frame", "retrieve", "transfer", "interpolate", "evaluate", "ablate")
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
 
