@@ -4,6 +4,14 @@ The network sees decimated, centred meshes; the predicted node transforms are ap
 source through the decimation map (a full-resolution vertex takes the control nodes of the decimated vertex
 it collapsed into, with skinning weights computed at its own position), as section 4.1 of the paper does.
 
+Beyond the paper, `predict_transforms(..., self_reference=True)` (what `ud2e match`, `ud2e evaluate` and the
+teacher use) composes the pair's node transforms with the inverse of the network's prediction for the source
+onto itself, node by node: whatever the network would do to a shape that needs no deformation is undone, so a
+shape predicted onto itself stays where it is. Measured with the bundled model on the README's 35 FAUST inter
+pairs (network alone): 7.43 cm raw, 7.25 cm self-referenced; it costs a second forward pass. A copy adapted to
+one pair (`--adapt`) is not self-referenced: fitted to that pair, its prediction of the source onto itself
+means nothing.
+
 Shapes: full-resolution source (V, 3), decimated (V_d, 3), deformation graph (N, 3).
 """
 
@@ -19,7 +27,7 @@ from torch import Tensor
 from ud2e.config import GeometryConfig
 from ud2e.core.prepare import PreparedBatch, prepare_batch
 from ud2e.deform.assignment import Anchors, full_resolution_anchors, knn_anchors
-from ud2e.deform.embedded import apply_embedded_deformation
+from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.mesh.decimate import Decimation, decimate_mesh
 
 
@@ -109,20 +117,40 @@ def deform_full_resolution(src: PreparedShape, tgt_center: np.ndarray, transform
     return out + torch.as_tensor(tgt_center, dtype=out.dtype, device=out.device)
 
 
+def self_referenced(pair: NodeTransforms, itself: NodeTransforms) -> NodeTransforms:
+    """`pair` after undoing `itself`, node by node: a node's rigid map x -> R1 (x - g) + g + t1 inverted, then
+    x -> R2 (x - g) + g + t2 applied, is x -> R2 R1^T (x - g) + g + t2 - R2 R1^T t1. Equal inputs give the
+    identity exactly."""
+    rot = pair.rot @ itself.rot.transpose(-1, -2)
+    return NodeTransforms(rot, pair.trans - (rot @ itself.trans[..., None])[..., 0])
+
+
+def predict_transforms(model, src_inputs, tgt_inputs, *, self_reference: bool) -> NodeTransforms:
+    """The network's node transforms of source onto target (one direction), self-referenced when asked (see
+    the module docstring)."""
+    pair = model(src_inputs, tgt_inputs, both_directions=False).transforms_st
+    if not self_reference:
+        return NodeTransforms(*pair)
+    itself = model(src_inputs, src_inputs, both_directions=False).transforms_st
+    return self_referenced(NodeTransforms(*pair), NodeTransforms(*itself))
+
+
 @torch.no_grad()
 def predict_pair(
-    model, src: PreparedShape, tgt: PreparedShape, anchors: Anchors | None = None
-) -> tuple[np.ndarray, object]:
-    """Run the network once on a pair; return the deformed full-resolution source (V, 3) and the output.
+    model, src: PreparedShape, tgt: PreparedShape, anchors: Anchors | None = None, *, self_reference: bool = False
+) -> tuple[np.ndarray, NodeTransforms]:
+    """Run the network on a pair; return the deformed full-resolution source (V, 3) and the node transforms
+    (on the source's device), self-referenced when asked (`predict_transforms`).
 
     `anchors` (from `full_resolution_source_anchors`) can be passed when the same source is predicted
     against many targets.
     """
     model.eval()
     device = next(model.parameters()).device
-    output = model(src.prepared.inputs.to(device), tgt.prepared.inputs.to(device), both_directions=False)
+    transforms = predict_transforms(model, src.prepared.inputs.to(device), tgt.prepared.inputs.to(device),
+                                    self_reference=self_reference)
     if anchors is None:
         anchors = full_resolution_source_anchors(src)
-    transforms = type(output.transforms_st)(*(t.to(src.prepared.verts.device) for t in output.transforms_st))
+    transforms = NodeTransforms(*(t.to(src.prepared.verts.device) for t in transforms))
     deformed = deform_full_resolution(src, tgt.center, transforms, anchors)
-    return deformed.cpu().numpy().astype(np.float64), output
+    return deformed.cpu().numpy().astype(np.float64), transforms

@@ -245,16 +245,17 @@ def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict,
              options: EvaluationOptions) -> tuple[dict, dict]:
     """Full-resolution deformed source of every method for one (source, target) cache entry pair, and the maps
     of the methods that have their own (not the nearest vertex of their deformed source)."""
-    model_deformed, output = predict_pair(model, a["prepared"], b["prepared"], a["anchors"])
+    model_deformed, transforms = predict_pair(model, a["prepared"], b["prepared"], a["anchors"], self_reference=True)
     deformed = {"identity": identity_deformed(a["prepared"], b["prepared"]), "model": model_deformed}
     maps = {}
     if options.adapt_steps:
         device = next(model.parameters()).device
         src, tgt = a["prepared"].prepared.to(device), b["prepared"].prepared.to(device)
         adapted = adapt_network(model, src, tgt, config.losses, steps=options.adapt_steps, lr=options.adapt_lr)
-        deformed["adapted"] = predict_pair(adapted.model, a["prepared"], b["prepared"], a["anchors"])[0]
+        deformed["adapted"] = predict_pair(adapted.model, a["prepared"], b["prepared"], a["anchors"])[0]  # fitted
+        # to this pair, the copy's prediction of the source onto itself means nothing: no self-reference
     if options.spectral_k:
-        transforms = NodeTransforms(*(t.detach().cpu() for t in output.transforms_st))
+        transforms = NodeTransforms(*(t.detach().cpu() for t in transforms))
         route = refine_route(a["prepared"], b["prepared"], model_deformed, transforms,
                              SpectralSettings(k=options.spectral_k))
         deformed["default_route"], maps["default_route"] = route.deformed, route.correspondence

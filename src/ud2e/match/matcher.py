@@ -38,7 +38,8 @@ from scipy.spatial import cKDTree
 from ud2e.config import RunConfig
 from ud2e.core.adapt import adapt_network
 from ud2e.core.checkpoint import load_model
-from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors, prepare_shape
+from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_resolution_source_anchors, predict_transforms,
+                                 prepare_shape)
 from ud2e.core.route import RouteOutcome, refine_route, refine_spectrally, representative_rows
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
@@ -180,8 +181,7 @@ class Matcher:
         clock = time.perf_counter()
         src, tgt = moving.prepared.to(self.device), fixed.prepared.to(self.device)
         with torch.no_grad():
-            output = self.model(src.inputs, tgt.inputs, both_directions=False)
-            transforms = output.transforms_st
+            transforms = predict_transforms(self.model, src.inputs, tgt.inputs, self_reference=True)
             centred = float(alignment_chamfer(src.verts, tgt.verts, partial=options.partial))
             predicted = self._chamfer(src, tgt, transforms, options.partial)
         stages = {"network": {"chamfer_before": centred, "chamfer_after": predicted}}
@@ -194,7 +194,8 @@ class Matcher:
                                     lr=options.adapt_lr, progress=self.progress)
             model = adapted.model
             with torch.no_grad():
-                transforms = model(src.inputs, tgt.inputs, both_directions=False).transforms_st
+                # the adapted copy is fitted to this pair: its own prediction onto the source means nothing
+                transforms = predict_transforms(model, src.inputs, tgt.inputs, self_reference=False)
             after = self._chamfer(src, tgt, transforms, False)
             stages["adapt"] = {"chamfer_before": predicted, "chamfer_after": after,
                                "steps": options.adapt_steps, "lr": options.adapt_lr}
@@ -312,7 +313,7 @@ class Matcher:
             return tgt, tgt_rot
         rotation = yaw_rotation(turn)
         decimation = tgt.decimation._replace(verts=tgt.decimation.verts @ rotation.T)
-        turned = self._prepare(tgt_mesh, tgt.verts @ rotation.T, options.seed + 1, "target", decimation)
+        turned = self._prepare(tgt_mesh, tgt.verts @ rotation.T, options.seed, "target", decimation)
         return turned, rotation @ tgt_rot
 
     # ------------------------------------------------------------------------------------------ public
@@ -350,7 +351,9 @@ class Matcher:
         warnings += orientation_warnings(src_verts, f"source {src_in.name}")
         warnings += orientation_warnings(tgt_verts, f"target {tgt_in.name}", option="--target-up-axis")
         src = self._prepare(src_mesh, src_verts, options.seed, "source")
-        tgt = self._prepare(tgt_mesh, tgt_verts, options.seed + 1, "target")
+        # The same seed for both: a shape is always prepared the same way, so a shape matched onto itself meets
+        # the network's self-referenced prediction exactly (`ud2e.core.inference`) and does not move.
+        tgt = self._prepare(tgt_mesh, tgt_verts, options.seed, "target")
         warnings += [f"source {src_in.name}: {w}" for w in src.warnings]
         warnings += [f"target {tgt_in.name}: {w}" for w in tgt.warnings]
         timings["prepare"] += time.perf_counter() - clock

@@ -142,8 +142,8 @@ def teach_pair(model, config, src_mesh: tuple[np.ndarray, np.ndarray], tgt_mesh:
     generator = torch.Generator().manual_seed(seed)
     src, tgt = (prepare_shape(v, f, config.geometry, network_prepare=UD2ENet.prepare, generator=generator)
                 for v, f in (src_mesh, tgt_mesh))
-    deformed, output = predict_pair(model, src, tgt)
-    transforms = NodeTransforms(*(t.detach().cpu() for t in output.transforms_st))
+    deformed, transforms = predict_pair(model, src, tgt, self_reference=True)  # as ud2e match
+    transforms = NodeTransforms(*(t.detach().cpu() for t in transforms))
     route = refine_route(src, tgt, deformed, transforms,
                          SpectralSettings(k=settings.spectral_k, samples=settings.spectral_samples))
     forward = route.correspondence
