@@ -21,6 +21,7 @@ Shapes: none.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shlex
 import sys
@@ -174,6 +175,26 @@ def match_pair(matcher, job: PairJob, options, *, overwrite: bool, save_options:
 _WORKER: dict = {}
 
 
+BLAS_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _blas_threads(threads: int):
+    """The BLAS thread variables set to `threads` for processes started inside (each worker gets its share of
+    the cores for NumPy and SciPy too, not only for torch: without it, two workers on two cores each ran two
+    BLAS threads and a batch of 10 FAUST pairs took 18 s against 20 s for one worker), then restored."""
+    saved = {name: os.environ.get(name) for name in BLAS_THREAD_VARIABLES}
+    os.environ.update({name: str(threads) for name in BLAS_THREAD_VARIABLES})
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+
+
 def _init_worker(checkpoint: str, device: str, threads: int, started) -> None:
     import signal
 
@@ -207,8 +228,9 @@ def _outcomes(matcher, todo: list[tuple[int, PairJob]], options, *, overwrite: b
     started = context.Queue()
     running: set[int] = set()
     finished: set[int] = set()
-    pool = context.Pool(min(workers, len(todo)), initializer=_init_worker,
-                        initargs=(str(checkpoint), device, threads, started))
+    with _blas_threads(threads):  # spawned workers read these when NumPy's and SciPy's BLAS start
+        pool = context.Pool(min(workers, len(todo)), initializer=_init_worker,
+                            initargs=(str(checkpoint), device, threads, started))
     try:
         tasks = [(number, job, options, overwrite, save_options) for number, job in todo]
         for number, outcome in pool.imap_unordered(_worker_match, tasks):

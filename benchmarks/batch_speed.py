@@ -1,0 +1,83 @@
+"""Pairs per second of `ud2e match --pairs FILE` with one worker and with several, and whether their outputs agree.
+
+Every row runs the real command in a fresh process on the same pairs file, one after the other, each into its
+own folder: one worker at one thread, one worker at `--threads T`, and N workers sharing `--threads T` (T / N
+threads each). The table gives each row's wall-clock seconds, pairs per second and the ratio to the first
+row; the check compares every pair's correspondence.txt byte for byte between the first and the last row,
+which compute with one thread per process alike (other thread counts round differently, and a few nearest
+vertices of a tie can change).
+
+    .venv/bin/python benchmarks/batch_speed.py [--pairs FILE] [--count 10] [--workers 2] [--threads 2]
+
+Default pairs: `--count` seeded inter-subject pairs of FAUST registrations from ../shared/data (written to a
+temporary pairs file); without them, the bundled demo pair repeated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+FAUST = ROOT.parent / "shared" / "data" / "faust" / "registrations"
+
+
+def default_pairs(count: int, seed: int = 0) -> list[tuple[Path, Path]]:
+    if not (FAUST / "tr_reg_000.ply").is_file():
+        assets = ROOT / "src" / "ud2e" / "assets"
+        return [(assets / "demo_source.ply", assets / "demo_target.ply")] * count
+    rng, pairs = np.random.default_rng(seed), []
+    while len(pairs) < count:
+        a, b = (int(i) for i in rng.integers(0, 80, 2))
+        if a // 10 != b // 10:
+            pairs.append((FAUST / f"tr_reg_{a:03d}.ply", FAUST / f"tr_reg_{b:03d}.ply"))
+    return pairs
+
+
+def run(pairs_file: Path, out: Path, workers: int, threads: int) -> float:
+    command = [sys.executable, "-m", "ud2e", "match", "--pairs", str(pairs_file), "-o", str(out), "--no-picture",
+               "--quiet", "--threads", str(threads), "--workers", str(workers)]
+    clock = time.perf_counter()
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+    return time.perf_counter() - clock
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pairs", type=Path, default=None, help="a pairs file (default: seeded FAUST pairs)")
+    parser.add_argument("--count", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        pairs_file = args.pairs
+        if pairs_file is None:
+            pairs_file = tmp / "pairs.txt"
+            pairs_file.write_text("".join(f"{a} {b}\n" for a, b in default_pairs(args.count)))
+        count = sum(1 for line in pairs_file.read_text().splitlines() if line.strip() and not line.startswith("#"))
+        rows = {(1, 1): run(pairs_file, tmp / "one", 1, 1),
+                (1, args.threads): run(pairs_file, tmp / "threads", 1, args.threads),
+                (args.workers, args.threads): run(pairs_file, tmp / "many", args.workers, args.threads)}
+        folders = sorted(p.name for p in (tmp / "one").iterdir() if p.is_dir())
+        same = all((tmp / "one" / f / "correspondence.txt").read_bytes() == (tmp / "many" / f / "correspondence.txt").read_bytes()
+                   for f in folders)
+    print(f"`ud2e match --pairs` on {count} pairs; load average {os.getloadavg()[0]:.2f} at the end\n")
+    print("| workers | --threads | seconds | pairs / s | speed-up |")
+    print("|---|---|---|---|---|")
+    first = rows[(1, 1)]
+    for (workers, threads), s in rows.items():
+        print(f"| {workers} | {threads} | {s:.1f} | {count / s:.3f} | {first / s:.2f}x |")
+    print(f"\ncorrespondence.txt identical (first and last row) in all {len(folders)} pair folders: "
+          f"{'yes' if same else 'NO'}")
+
+
+if __name__ == "__main__":
+    main()
