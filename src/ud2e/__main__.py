@@ -1,7 +1,5 @@
 """`python -m ud2e ...` (and `torchrun -m ud2e train ...`) run the command line."""
 
-import sys
+from ud2e.cli import run_command_line
 
-from ud2e.cli import main
-
-sys.exit(main())
+run_command_line()

@@ -22,7 +22,7 @@ REPORT_KEYS = {
     "stage_chamfer", "options", "timings_s", "warnings",
 }
 STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "spectral", "fit",
-                 "write", "picture"}
+                 "write", "picture", "import", "checkpoint"}  # the last two: the command line's own
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,9 @@ from ud2e.cli.common import DefaultsHelpFormatter, UsageError
 
 COMMANDS = ("demo", "match", "synth", "teach", "train", "self-train", "train-frame", "retrieve", "transfer", "interpolate", "evaluate", "ablate")
 
-__all__ = ["COMMANDS", "UsageError", "build_parser", "main"]
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main", "run_command_line"]
+
+FAST_EXIT = ("match", "demo")  # commands that have written and closed every file when main returns
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -62,3 +64,21 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"ud2e {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def run_command_line() -> None:
+    """The `ud2e` executable: `main` on sys.argv, then exit with its code.
+
+    After `match` of one pair and `demo`, which have written and closed every file by then, the process ends
+    without the interpreter's teardown of torch and the rest (about 0.6 s a call, benchmarks/match_speed.py);
+    every other command, a `--pairs` batch included, exits normally, so that its atexit handlers (TensorBoard
+    writers, worker pools and their semaphores) run.
+    """
+    import os
+
+    code = main()
+    if len(sys.argv) > 1 and sys.argv[1] in FAST_EXIT and "--pairs" not in sys.argv:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

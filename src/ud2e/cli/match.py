@@ -15,6 +15,7 @@ upright) are printed on stderr, one line each, and kept in report.json; --quiet 
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 from ud2e.cli.common import UsageError, add_device_argument, add_threads_argument, pick_device, print_warnings
@@ -136,8 +137,11 @@ def _summary(folder: Path, report: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    clock = time.perf_counter()
     from ud2e.match.matcher import Matcher, default_checkpoint
     from ud2e.outputs import check_output_folder
+
+    imported = time.perf_counter() - clock  # torch, scipy, trimesh and the package: reported as "import"
 
     set_threads(args.threads)
     if args.pairs is None and len(args.inputs) != 2:
@@ -176,8 +180,11 @@ def run(args: argparse.Namespace) -> int:
     for path in args.inputs:
         if not Path(path).is_file():
             raise UsageError(f"cannot read mesh {path}: {'it is a folder' if Path(path).is_dir() else 'no such file'}")
+    clock = time.perf_counter()
     matcher = Matcher.from_checkpoint(checkpoint, device=device, progress=not args.quiet)
+    loaded = time.perf_counter() - clock
     result = matcher.match(Path(args.inputs[0]), Path(args.inputs[1]), options)
+    result.report["timings_s"].update({"import": imported, "checkpoint": loaded})
     print_warnings("match", result.report["warnings"], quiet=args.quiet)
     result.save(out, overwrite=args.overwrite, **save_options)
     print(_summary(out, result.report))
