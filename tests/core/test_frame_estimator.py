@@ -56,3 +56,15 @@ def test_files_that_are_not_frame_estimators_are_refused(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a torch file")
     with pytest.raises(ValueError, match="cannot read"):
         FrameEstimator.from_file(tmp_path / "junk.pt")
+
+
+def test_an_estimator_with_normals_reads_meshes_and_point_clouds(tmp_path):
+    torch.manual_seed(1)
+    path = tmp_path / "frame.pt"
+    torch.save(frame_payload(FrameNets(FrameNetConfig(point_widths=(16, 32), head=32, normals=True)), points=64), path)
+    estimator = FrameEstimator.from_file(path)
+    assert estimator.nets.config.normals
+    verts = np.random.default_rng(3).normal(size=(200, 3)) * [0.2, 0.9, 0.1]
+    for faces in (None, np.array([[0, 1, 2], [2, 3, 4], [4, 5, 6]])):
+        rotation = estimator.estimate(verts, faces).rotation
+        assert np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)

@@ -90,3 +90,10 @@ def test_a_folder_with_a_run_is_not_overwritten(bodies, tmp_path):
                           net_config=SMALL, log=lambda _: None)
     with pytest.raises(ValueError, match="already holds a run"):
         train_frame_estimator(bodies, bodies, tmp_path, CONFIG, net_config=SMALL, log=lambda _: None)
+
+
+def test_a_batch_with_normals_carries_unit_normals_turned_with_the_points(bodies):
+    batch = make_batch(bodies, CONFIG, np.random.default_rng(4), with_normals=True)
+    for key in ("coarse", "fine"):
+        assert batch[key].shape == (4, 96, 6)
+        assert torch.allclose(batch[key][..., 3:].norm(dim=2), torch.ones(4, 96), atol=1e-4)

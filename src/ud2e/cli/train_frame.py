@@ -20,6 +20,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="run folder (checkpoint.pt, best.pt, history.json)")
     p.add_argument("--steps", type=int, default=3000, help="optimizer steps (cosine schedule to zero)")
     p.add_argument("--batch", type=int, default=32, help="bodies per step")
+    p.add_argument("--normals", action="store_true", help="every point also carries its unit normal (estimated "
+                   "for point clouds)")
     p.add_argument("--seed", type=int, default=0, help="seeds the weights, the samples and the validation rotations")
     start = p.add_mutually_exclusive_group()
     start.add_argument("--resume", action="store_true", help="continue the run in --out")
@@ -30,6 +32,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     from ud2e.data.synthetic import SyntheticHumans
+    from ud2e.nn.frame_net import FrameNetConfig
     from ud2e.train.frame_training import FrameTrainConfig, train_frame_estimator
 
     set_threads(args.threads)
@@ -38,7 +41,8 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise UsageError(str(err)) from None
     data, val = SyntheticHumans(args.data), SyntheticHumans(args.val_data)
-    best = train_frame_estimator(data, val, args.out, config, resume=args.resume, init=args.init)
+    best = train_frame_estimator(data, val, args.out, config, net_config=FrameNetConfig(normals=args.normals),
+                                 resume=args.resume, init=args.init)
     print(f"{args.out}: best median {best['median_deg']:.2f} deg, {100 * best['within_20']:.1f}% within 20 "
           f"deg at step {best['step']}")
     return 0

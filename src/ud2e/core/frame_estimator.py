@@ -24,7 +24,7 @@ import torch
 from jaxtyping import Float, Int
 
 from ud2e.mesh.principal_axes import AXIS_ROTATIONS, principal_frame, rotation_angle
-from ud2e.mesh.scan_points import surface_points
+from ud2e.mesh.scan_points import point_features, rotate_features, surface_points
 from ud2e.nn.frame_net import FrameNetConfig, FrameNets
 
 __all__ = ["FRAME_FORMAT", "FrameEstimate", "FrameEstimator", "bundled_frame_estimator_path", "frame_payload"]
@@ -104,10 +104,10 @@ class FrameEstimator:
             up: a direction of the input's frame known to be up, or None.
         """
         faces = np.zeros((0, 3), dtype=np.int64) if faces is None else np.asarray(faces)
-        points, _ = surface_points(verts, faces, self.points, np.random.default_rng(self.seed))
+        points, normals = surface_points(verts, faces, self.points, np.random.default_rng(self.seed))
         center, axes = principal_frame(points)
-        centred = points - center
-        logits = self.nets.classify(_tensor(centred @ axes.T)[None])[0]
+        features = point_features(points - center, normals, self.nets.config.normals)
+        logits = self.nets.classify(_tensor(rotate_features(features, axes))[None])[0]
         probs = torch.softmax(logits, dim=0).numpy().astype(np.float64)
         starts = AXIS_ROTATIONS @ axes  # (24, 3, 3): each candidate's rotation from the input frame
         if up is not None:
@@ -116,18 +116,17 @@ class FrameEstimator:
             if near.any():
                 probs = np.where(near, probs, 0.0)
         order = np.argsort(-probs)[:REFINED]
-        rotations = self._correct(centred, starts[order])
+        rotations = self._correct(features, starts[order])
         if up is not None:
             rotations = np.stack([_keep_turn(r, up) for r in rotations])
         return _merge(rotations, probs[order], center)
 
-    def _correct(self, centred: np.ndarray, rotations: np.ndarray) -> np.ndarray:
-        points = _tensor(centred)
-        rots = torch.as_tensor(rotations, dtype=torch.float32)
+    def _correct(self, features: np.ndarray, rotations: np.ndarray) -> np.ndarray:
         for _ in range(CORRECTIONS):
-            batch = points[None] @ rots.transpose(1, 2)  # (R, P, 3)
-            rots = self.nets.correct(batch) @ rots
-        return rots.numpy().astype(np.float64)
+            batch = _tensor(np.stack([rotate_features(features, r) for r in rotations]))  # (R, P, C)
+            turns = self.nets.correct(batch).numpy().astype(np.float64)
+            rotations = turns @ rotations
+        return rotations
 
 
 def _tensor(array: np.ndarray) -> torch.Tensor:

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from jaxtyping import Float, Int
 
-__all__ = ["ScanDefects", "scan_defects", "surface_points"]
+__all__ = ["ScanDefects", "estimate_normals", "point_features", "rotate_features", "scan_defects", "surface_points"]
+
+NORMAL_NEIGHBOURS = 12  # points whose spread gives a point cloud's normal
 
 
 def surface_points(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], count: int,
@@ -62,8 +64,9 @@ class ScanDefects:
 
 
 def scan_defects(points: Float[np.ndarray, "P 3"], normals: Float[np.ndarray, "P 3"] | None, count: int,
-                 rng: np.random.Generator, defects: ScanDefects = ScanDefects()) -> np.ndarray:
-    """`count` points of `points` after noise, holes and perhaps a single view (see ScanDefects).
+                 rng: np.random.Generator, defects: ScanDefects = ScanDefects()) -> tuple[np.ndarray, np.ndarray | None]:
+    """`count` points of `points` after noise, holes and perhaps a single view (see ScanDefects), with their
+    normals (None when none were given; noise leaves them as they were).
 
     Removed points are replaced by repeating survivors, so the count stays fixed; at least a quarter of the
     points always survive, so that the shape stays recognisable.
@@ -79,6 +82,37 @@ def scan_defects(points: Float[np.ndarray, "P 3"], normals: Float[np.ndarray, "P
             keep &= np.linalg.norm(points - center, axis=1) > radius
     if keep.sum() < len(points) // 4:
         keep[:] = True
-    survivors = points[keep]
-    rows = rng.choice(len(survivors), size=count, replace=len(survivors) < count)
-    return survivors[rows] + rng.normal(size=(count, 3)) * rng.uniform(0.0, defects.noise)
+    survivors = np.flatnonzero(keep)
+    rows = survivors[rng.choice(len(survivors), size=count, replace=len(survivors) < count)]
+    noisy = points[rows] + rng.normal(size=(count, 3)) * rng.uniform(0.0, defects.noise)
+    return noisy, None if normals is None else normals[rows]
+
+
+def estimate_normals(points: Float[np.ndarray, "P 3"]) -> np.ndarray:
+    """Unit normals of a point cloud: the direction of least spread of each point's NORMAL_NEIGHBOURS nearest
+    points, turned away from the cloud's centroid (right on a convex-ish body, wrong in some folds)."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=np.float64)
+    _, rows = cKDTree(points).query(points, k=min(NORMAL_NEIGHBOURS, len(points)))
+    near = points[rows] - points[rows].mean(axis=1, keepdims=True)  # (P, k, 3)
+    _, vectors = np.linalg.eigh(np.einsum("pki,pkj->pij", near, near))
+    normals = vectors[:, :, 0]
+    outward = np.sum(normals * (points - points.mean(axis=0)), axis=1) < 0
+    normals[outward] = -normals[outward]
+    return normals
+
+
+def point_features(points: Float[np.ndarray, "P 3"], normals: Float[np.ndarray, "P 3"] | None,
+                   with_normals: bool) -> np.ndarray:
+    """(P, 3) positions, or (P, 6) positions and unit normals (estimated from the points when None)."""
+    if not with_normals:
+        return np.asarray(points, dtype=np.float64)
+    normals = estimate_normals(points) if normals is None else normals
+    return np.hstack([points, normals])
+
+
+def rotate_features(features: Float[np.ndarray, "*b P C"], rotation: Float[np.ndarray, "*b 3 3"]) -> np.ndarray:
+    """Features (positions, and normals in columns 3-5 when C = 6) rotated by `rotation` (batches broadcast)."""
+    parts = [features[..., i:i + 3] for i in range(0, features.shape[-1], 3)]
+    return np.concatenate([np.einsum("...ij,...pj->...pi", rotation, part) for part in parts], axis=-1)

@@ -3,10 +3,11 @@ body's principal frame and one that corrects a nearly upright body by a small ro
 
 Both read an unordered point set (a PointNet: a shared per-point MLP, max- and mean-pooled, then an MLP), each
 normalised inside `forward` to its centroid and its root-mean-square radius, so that position and scale never
-reach the weights. `FrameNets.coarse` gives 24 logits (`ud2e.mesh.principal_axes.AXIS_ROTATIONS`);
+reach the weights; with `FrameNetConfig.normals`, every point also carries its unit normal (columns 3-5).
+`FrameNets.coarse` gives 24 logits (`ud2e.mesh.principal_axes.AXIS_ROTATIONS`);
 `FrameNets.fine` gives a 6-D rotation (`ud2e.deform.rotation`) that brings its input upright and facing +Z.
 
-Shapes: points (B, P, 3) -> logits (B, 24) or rotation (B, 3, 3).
+Shapes: points (B, P, 3), or (B, P, 6) with normals -> logits (B, 24) or rotation (B, 3, 3).
 """
 
 from __future__ import annotations
@@ -24,24 +25,33 @@ __all__ = ["FrameNetConfig", "FrameNets", "PointNet", "normalise_points"]
 
 @dataclass(frozen=True)
 class FrameNetConfig:
-    """Widths of both point networks: the per-point MLP (`point_widths`) and the MLP after pooling (`head`)."""
+    """Widths of both point networks: the per-point MLP (`point_widths`) and the MLP after pooling (`head`);
+    `normals`: each point comes with its unit normal."""
 
     point_widths: tuple[int, ...] = (64, 128, 256)
     head: int = 256
+    normals: bool = False
+
+    @property
+    def channels(self) -> int:
+        return 6 if self.normals else 3
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, values: dict) -> FrameNetConfig:
-        return cls(point_widths=tuple(values["point_widths"]), head=int(values["head"]))
+        return cls(point_widths=tuple(values["point_widths"]), head=int(values["head"]),
+                   normals=bool(values.get("normals", False)))
 
 
-def normalise_points(points: Float[Tensor, "B P 3"]) -> Float[Tensor, "B P 3"]:
-    """Each point set moved to its centroid and scaled to unit root-mean-square radius."""
-    centred = points - points.mean(dim=1, keepdim=True)
+def normalise_points(points: Float[Tensor, "B P C"]) -> Float[Tensor, "B P C"]:
+    """Each point set's positions (the first 3 columns) moved to their centroid and scaled to unit
+    root-mean-square radius; any other columns (normals) as they were."""
+    xyz = points[..., :3]
+    centred = xyz - xyz.mean(dim=1, keepdim=True)
     radius = centred.square().sum(dim=2).mean(dim=1).sqrt().clamp_min(1e-8)
-    return centred / radius[:, None, None]
+    return torch.cat([centred / radius[:, None, None], points[..., 3:]], dim=2)
 
 
 def _mlp(widths: list[int]) -> nn.Sequential:
@@ -58,11 +68,11 @@ class PointNet(nn.Module):
 
     def __init__(self, outputs: int, config: FrameNetConfig = FrameNetConfig()):
         super().__init__()
-        widths = [3, *config.point_widths]
+        widths = [config.channels, *config.point_widths]
         self.points = nn.Sequential(_mlp(widths), nn.LayerNorm(widths[-1]), nn.ReLU())
         self.head = _mlp([2 * widths[-1], config.head, config.head, outputs])
 
-    def forward(self, points: Float[Tensor, "B P 3"]) -> Float[Tensor, "B C"]:
+    def forward(self, points: Float[Tensor, "B P D"]) -> Float[Tensor, "B C"]:
         feats = self.points(normalise_points(points))  # (B, P, C)
         return self.head(torch.cat([feats.amax(dim=1), feats.mean(dim=1)], dim=1))
 
@@ -79,11 +89,11 @@ class FrameNets(nn.Module):
         nn.init.zeros_(last.weight)  # the correction starts at the identity: training only ever has to learn
         nn.init.zeros_(last.bias)  # the turn, never undo a random one
 
-    def classify(self, points: Float[Tensor, "B P 3"]) -> Float[Tensor, "B 24"]:
+    def classify(self, points: Float[Tensor, "B P D"]) -> Float[Tensor, "B 24"]:
         """Logits over AXIS_ROTATIONS for points in their principal frame: which one makes them canonical."""
         return self.coarse(points)
 
-    def correct(self, points: Float[Tensor, "B P 3"]) -> Float[Tensor, "B 3 3"]:
+    def correct(self, points: Float[Tensor, "B P D"]) -> Float[Tensor, "B 3 3"]:
         """The rotation that brings nearly canonical points to canonical (apply as `points @ R.T`)."""
         return rotation_6d_to_matrix(self.fine(points) + _IDENTITY_6D.to(points))
 

@@ -29,7 +29,7 @@ from ud2e.core.checkpoint import capture_rng, restore_rng
 from ud2e.core.frame_estimator import FRAME_FORMAT, FrameEstimator, frame_payload
 from ud2e.data.shards import write_atomic
 from ud2e.mesh.principal_axes import AXIS_ROTATIONS, nearest_axis_rotation, principal_frame, random_rotations, rotation_angle
-from ud2e.mesh.scan_points import ScanDefects, scan_defects, surface_points
+from ud2e.mesh.scan_points import ScanDefects, estimate_normals, point_features, rotate_features, scan_defects, surface_points
 from ud2e.nn.frame_net import FrameNetConfig, FrameNets
 
 __all__ = ["FrameTrainConfig", "frame_validation_set", "train_frame_estimator", "validate_frame_estimator"]
@@ -56,24 +56,32 @@ class FrameTrainConfig:
             raise ValueError(f"fine_max_degrees must be in (0, 180], got {self.fine_max_degrees}")
 
 
-def _training_points(shape, config: FrameTrainConfig, rng: np.random.Generator, defects: ScanDefects) -> np.ndarray:
+ESTIMATED_NORMALS = 0.3  # the share of samples whose normals are estimated from the points, as for point clouds
+
+
+def _training_features(shape, config: FrameTrainConfig, with_normals: bool, rng: np.random.Generator,
+                       defects: ScanDefects) -> np.ndarray:
     points, normals = surface_points(shape.verts, shape.faces, 2 * config.points, rng)
-    return scan_defects(points, normals, config.points, rng, defects)
+    points, normals = scan_defects(points, normals, config.points, rng, defects)
+    if with_normals and rng.random() < ESTIMATED_NORMALS:
+        normals = estimate_normals(points)
+    return point_features(points - points.mean(axis=0), normals, with_normals)
 
 
-def make_batch(dataset, config: FrameTrainConfig, rng: np.random.Generator,
-               defects: ScanDefects = ScanDefects()) -> dict[str, torch.Tensor]:
+def make_batch(dataset, config: FrameTrainConfig, rng: np.random.Generator, defects: ScanDefects = ScanDefects(),
+               *, with_normals: bool = False) -> dict[str, torch.Tensor]:
     """One step's coarse inputs and labels and fine inputs and targets (see the module docstring)."""
     rows = rng.integers(len(dataset), size=config.batch)
-    canonical = np.stack([_training_points(dataset[int(i)], config, rng, defects) for i in rows])
+    canonical = np.stack([_training_features(dataset[int(i)], config, with_normals, rng, defects) for i in rows])
     coarse, labels = [], []
-    for points, rot in zip(canonical, random_rotations(rng, config.batch)):
-        seen = points @ rot.T
-        center, axes = principal_frame(seen)
-        coarse.append((seen - center) @ axes.T)
+    for features, rot in zip(canonical, random_rotations(rng, config.batch)):
+        seen = rotate_features(features, rot)
+        center, axes = principal_frame(seen[:, :3])
+        seen[:, :3] -= center
+        coarse.append(rotate_features(seen, axes))
         labels.append(nearest_axis_rotation(rot.T @ axes.T))  # principal frame -> canonical
     turns = random_rotations(rng, config.batch, config.fine_max_degrees)
-    fine = np.einsum("bpj,bij->bpi", canonical, turns)
+    fine = rotate_features(canonical, turns)
     return {"coarse": torch.as_tensor(np.stack(coarse), dtype=torch.float32),
             "labels": torch.as_tensor(labels, dtype=torch.int64),
             "fine": torch.as_tensor(fine, dtype=torch.float32),
@@ -160,7 +168,7 @@ def train_frame_estimator(dataset, val_dataset, out: str | Path, config: FrameTr
     window: list[dict[str, float]] = []
     clock = time.perf_counter()
     while step < config.steps:
-        losses = frame_losses(nets, make_batch(dataset, config, rng))
+        losses = frame_losses(nets, make_batch(dataset, config, rng, with_normals=net_config.normals))
         optimizer.zero_grad()
         losses["total"].backward()
         optimizer.step()
