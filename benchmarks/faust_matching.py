@@ -135,6 +135,7 @@ def main() -> None:
     parser.add_argument("--spectral", type=int, default=0,
                         help="K of a `ud2e --spectral K` row (ZoomOut seeded by the network; 0: leave it out)")
     parser.add_argument("--turns", type=int, default=1, help="N of a `ud2e --turns N` row (1: leave it out)")
+    parser.add_argument("--frame-estimate", action="store_true", help="add a `ud2e --frame estimate` row")
     parser.add_argument("--baselines-only", action="store_true", help="leave out every ud2e row")
     parser.add_argument("--skip-nricp", action="store_true", help="leave out the nricp_sumner rows")
     parser.add_argument("--skip-icp", action="store_true",
@@ -162,6 +163,8 @@ def main() -> None:
             variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
         if args.turns > 1:
             variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns)
+        if args.frame_estimate:
+            variants["ud2e --frame estimate"] = MatchOptions(picture=False, frame="estimate")
         if args.adapt > 0:
             variants[f"ud2e --network-only --adapt {args.adapt}"] = MatchOptions(
                 picture=False, spectral_k=0, adapt_steps=args.adapt)

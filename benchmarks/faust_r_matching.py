@@ -74,6 +74,7 @@ def main() -> None:
     parser.add_argument("--spectral", type=int, default=0, help="K of an extra `--spectral K` ud2e row (0: none)")
     parser.add_argument("--turns", type=int, default=1, help="N of an extra `--turns N` ud2e row (1: none)")
     parser.add_argument("--skip-pyfm", action="store_true", help="leave out the WKS + ZoomOut row")
+    parser.add_argument("--frame-estimate", action="store_true", help="add a `ud2e --frame estimate` row")
     parser.add_argument("--untrained", action="store_true",
                         help="add the default route seeded by an untrained network of the checkpoint's config")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
@@ -91,6 +92,8 @@ def main() -> None:
         variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
     if args.turns > 1:
         variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns)
+    if args.frame_estimate:
+        variants["ud2e --frame estimate"] = MatchOptions(picture=False, frame="estimate")
     matchers = dict.fromkeys(variants, matcher)
     if args.untrained:
         from ud2e.nn.model import UD2ENet

@@ -84,6 +84,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="farthest-point samples per shape on which --spectral iterates (default: 1000)")
     p.add_argument("--spectral-anchor", type=float, default=None, metavar="W",
                    help="weight of the deformed source's positions in ZoomOut (default: 4; 0: plain ZoomOut)")
+    p.add_argument("--frame", choices=("given", "estimate", "estimate-turn"), default="given",
+                   help="given: the inputs are in the frames --up-axis / --target-up-axis name; estimate: each "
+                        "input's up and facing are estimated by the bundled frame estimator (experimental: "
+                        "a median error of about 8 degrees on upright FAUST shapes, docs/BENCHMARKS.md); estimate-turn: "
+                        "the up axes as given, only the turn about them estimated")
     p.add_argument("--turns", type=int, default=1, metavar="N",
                    help="try N turns of the target about the vertical (8: every 45 degrees) and keep the one "
                         "whose map best keeps the surface's orientation, for bodies that do not face +Z (about "
@@ -125,7 +130,7 @@ def _options(args: argparse.Namespace):
             up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units, spectral_k=spectral,
             spectral_samples=defaults.spectral_samples if args.spectral_samples is None else args.spectral_samples,
             spectral_anchor=defaults.spectral_anchor if args.spectral_anchor is None else args.spectral_anchor,
-            turns=args.turns,
+            turns=args.turns, frame=args.frame,
         )
     except ValueError as err:
         raise UsageError(str(err)) from None

@@ -135,6 +135,7 @@ class Matcher:
         self.config = config
         self.checkpoint = checkpoint
         self._templates: dict[tuple, tuple[Mesh, PreparedShape, float, list[str]]] = {}
+        self._frame_estimator = None  # loaded on the first --frame estimate
 
     @classmethod
     def from_checkpoint(
@@ -259,6 +260,17 @@ class Matcher:
             timings["prepare"] += time.perf_counter() - clock
         return self._templates[key]
 
+    def _estimate_frame(self, mesh: Mesh, given: np.ndarray, mode: str):
+        """The rotation into the network's frame estimated for one input (`MatchOptions.frame`), and the
+        estimate; "estimate-turn" keeps the up axis of `given` and estimates only the turn about it."""
+        if self._frame_estimator is None:
+            from ud2e.core.frame_estimator import FrameEstimator
+
+            self._frame_estimator = FrameEstimator.from_file()
+        up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
+        estimate = self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
+        return estimate.rotation, estimate
+
     def _choose_turn(self, src: PreparedShape, tgt: PreparedShape, tgt_mesh: Mesh, turns: int,
                      options: MatchOptions) -> tuple[float, dict]:
         """Try `turns` turns of the target (prepared as `tgt`) about the vertical; keep the one whose network
@@ -347,6 +359,10 @@ class Matcher:
         target_up = options.target_up_axis or options.up_axis
         src_rot, tgt_rot = up_axis_rotation(options.up_axis), up_axis_rotation(target_up)
         src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
+        estimates = {}
+        if options.frame != "given":
+            src_rot, estimates["source"] = self._estimate_frame(src_mesh, src_rot, options.frame)
+            tgt_rot, estimates["target"] = self._estimate_frame(tgt_mesh, tgt_rot, options.frame)
         src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
         warnings += orientation_warnings(src_verts, f"source {src_in.name}")
         warnings += orientation_warnings(tgt_verts, f"target {tgt_in.name}", option="--target-up-axis")
@@ -416,7 +432,8 @@ class Matcher:
                          "distinct_target_vertices": int(len(np.unique(correspondence)))},
             "target_is_point_cloud": tgt_mesh.is_point_cloud,
             "frame": {"source_up_axis": options.up_axis, "target_up_axis": target_up,
-                      "network": "metres, Y up, facing +Z"},
+                      "network": "metres, Y up, facing +Z", "option": options.frame,
+                      **{f"{role}_estimate": e.to_report() for role, e in estimates.items()}},
             "units": {"option": options.units, "source_scale": src_scale, "target_scale": tgt_scale,
                       "rescaled": src_scale != 1.0 or tgt_scale != 1.0,
                       "source_bbox_diagonal": float(np.linalg.norm(np.ptp(src_mesh.verts, axis=0))),

@@ -14,6 +14,9 @@ from ud2e.mesh.zoomout import ANCHOR_WEIGHT
 __all__ = ["MatchOptions"]
 
 
+FRAMES = ("given", "estimate", "estimate-turn")
+
+
 @dataclass(frozen=True)
 class MatchOptions:
     """What `Matcher.match` does beyond the network's prediction.
@@ -40,6 +43,10 @@ class MatchOptions:
         spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
         spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
             ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
+        frame: "given": each input is in the frame its up axis names (`up_axis`, `target_up_axis`);
+            "estimate": each input's canonical frame (up and facing) is estimated by the bundled frame
+            estimator (`ud2e.core.frame_estimator`), the up axes ignored; "estimate-turn": the up axes are
+            taken as given and only each input's turn about its up axis is estimated.
         turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
             the network and scored by its refined map's orientation score; the best is kept (for bodies that
             do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
@@ -63,6 +70,7 @@ class MatchOptions:
     spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
     spectral_anchor: float = ANCHOR_WEIGHT
     turns: int = 1
+    frame: str = "given"
 
     def __post_init__(self) -> None:
         """Every check of an option lives here (the command line only passes these messages on); each names
@@ -96,6 +104,11 @@ class MatchOptions:
         if self.partial and self.adapt_steps > 0:
             raise ValueError("--adapt / adapt_steps fine-tunes on the symmetric training objective; it cannot be "
                              "combined with --partial / partial=True")
+        if self.frame not in FRAMES:
+            raise ValueError(f"--frame must be one of {', '.join(FRAMES)}, got {self.frame!r} (MatchOptions.frame)")
+        if self.frame != "given" and self.turns > 1:
+            raise ValueError("--turns tries turns of a target in its given frame; it cannot be combined with "
+                             f"--frame {self.frame} (MatchOptions.frame)")
         validate_frame(self.up_axis, self.units)
         if self.target_up_axis is not None:
             validate_frame(self.target_up_axis, self.units, what="target_up_axis")

@@ -1,0 +1,60 @@
+"""`--frame estimate`: the demo pair matched with its target in 0, 90 and 180 degree turns and one random 3D
+rotation; each asserts the error of the map against the known correspondence, not only the warnings.
+
+Measured: 2.10 cm mean vertex error in every orientation with the estimated frame (2.12 upright in the given
+frame); in the given frame the turned targets fail (18.95 cm at 90 degrees, 30.4 at 180 and random), which
+the control below checks, so that the orientation tests cannot pass without the estimator.
+"""
+
+import importlib.resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ud2e.match.matcher import Matcher
+from ud2e.match.options import MatchOptions
+from ud2e.mesh.frame import yaw_rotation
+from ud2e.mesh.io import load_mesh
+from ud2e.mesh.principal_axes import random_rotations, rotation_angle
+
+ASSETS = Path(str(importlib.resources.files("ud2e") / "assets"))
+ROTATIONS = {"0": yaw_rotation(0.0), "90": yaw_rotation(90.0), "180": yaw_rotation(180.0),
+             "random": random_rotations(np.random.default_rng(0), 1)[0]}
+
+
+@pytest.fixture(scope="module")
+def pair():
+    source, target = load_mesh(ASSETS / "demo_source.ply"), load_mesh(ASSETS / "demo_target.ply")
+    return source, target, np.load(ASSETS / "demo_truth.npz")["target_of_source"], Matcher.from_checkpoint()
+
+
+def _error_cm(pair, rotation, frame):
+    source, target, truth, matcher = pair
+    verts = target.verts @ rotation.T
+    result = matcher.match((source.verts, source.faces), (verts, target.faces), MatchOptions(picture=False, frame=frame))
+    return 100 * np.linalg.norm(verts[result.correspondence] - verts[truth], axis=1).mean(), result
+
+
+@pytest.mark.parametrize("name", list(ROTATIONS))
+def test_the_estimated_frame_matches_a_target_in_any_orientation(pair, name):
+    error, result = _error_cm(pair, ROTATIONS[name], "estimate")
+    assert error < 3.0, f"{name}: {error:.2f} cm"
+    assert result.report["warnings"] == []
+    estimate = result.report["frame"]["target_estimate"]
+    # the target's estimated frame carries the applied rotation: its rotation times the applied one is the
+    # estimate of the unrotated target (the estimator is equivariant)
+    upright = pair[3]._frame_estimator.estimate(pair[1].verts, pair[1].faces).rotation
+    assert rotation_angle(np.array(estimate["rotation"]) @ ROTATIONS[name], upright) < 0.5
+    assert 0 < estimate["confidence"] <= 1
+
+
+def test_without_the_estimate_a_turned_target_fails(pair):
+    assert _error_cm(pair, ROTATIONS["180"], "given")[0] > 10.0
+
+
+def test_the_frame_option_is_checked():
+    with pytest.raises(ValueError, match="--frame must be one of"):
+        MatchOptions(frame="guess")
+    with pytest.raises(ValueError, match="cannot be combined with --frame estimate"):
+        MatchOptions(frame="estimate", turns=4)
