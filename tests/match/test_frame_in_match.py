@@ -58,3 +58,27 @@ def test_the_frame_option_is_checked():
         MatchOptions(frame="guess")
     with pytest.raises(ValueError, match="cannot be combined with --frame estimate"):
         MatchOptions(frame="estimate", turns=4)
+
+
+class _DoubtfulEstimator:
+    """Always answers a half turn, with a low confidence."""
+
+    def estimate(self, verts, faces=None, *, up=None):
+        from ud2e.core.frame_estimator import FrameEstimate
+
+        return FrameEstimate(rotation=yaw_rotation(180.0), center=np.zeros(3), confidence=0.3)
+
+
+def test_a_doubtful_estimate_keeps_the_given_frame_and_says_so(pair):
+    from ud2e.match.matcher import FRAME_DOUBT
+
+    source, target, truth, _ = pair
+    matcher = Matcher.from_checkpoint()
+    matcher._frame_estimator = _DoubtfulEstimator()
+    result = matcher.match((source.verts, source.faces), (target.verts, target.faces),
+                           MatchOptions(picture=False, frame="estimate"))
+    assert 0.3 < FRAME_DOUBT
+    assert sum("estimated frame is uncertain" in w for w in result.report["warnings"]) == 2
+    assert result.report["frame"]["target_estimate"]["used"] is False
+    error = 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean()
+    assert error < 3.0  # the half turn was not applied

@@ -62,6 +62,11 @@ DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this
 WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
 
 
+FRAME_DOUBT = 0.5  # below this confidence an estimated frame is not used
+FRAME_DOUBT_MEASURED = ("200 held-out synthetic bodies in random rotations, 6 of the 7 estimates more than 45 "
+                        "degrees off and 3.6% of the others fall below it")
+
+
 def default_checkpoint() -> Path:
     """Path of the bundled checkpoint `ud2e/assets/ud2e_synth_cpu.pt` (it may not exist yet)."""
     return Path(str(importlib.resources.files("ud2e") / "assets" / "ud2e_synth_cpu.pt"))
@@ -261,15 +266,20 @@ class Matcher:
         return self._templates[key]
 
     def _estimate_frame(self, mesh: Mesh, given: np.ndarray, mode: str):
-        """The rotation into the network's frame estimated for one input (`MatchOptions.frame`), and the
-        estimate; "estimate-turn" keeps the up axis of `given` and estimates only the turn about it."""
+        """The rotation into the network's frame for one input under `MatchOptions.frame`, the estimate, and a
+        warning when the estimate is doubtful (then the given rotation is kept). "estimate-turn" keeps the up
+        axis of `given` and estimates only the turn about it."""
         if self._frame_estimator is None:
             from ud2e.core.frame_estimator import FrameEstimator
 
             self._frame_estimator = FrameEstimator.from_file()
         up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
         estimate = self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
-        return estimate.rotation, estimate
+        if estimate.confidence < FRAME_DOUBT:
+            return given, estimate, (
+                f"its estimated frame is uncertain (confidence {estimate.confidence:.2f} < {FRAME_DOUBT}), so its "
+                f"given frame (--up-axis) is kept: on {FRAME_DOUBT_MEASURED}")
+        return estimate.rotation, estimate, None
 
     def _choose_turn(self, src: PreparedShape, tgt: PreparedShape, tgt_mesh: Mesh, turns: int,
                      options: MatchOptions) -> tuple[float, dict]:
@@ -361,8 +371,10 @@ class Matcher:
         src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
         estimates = {}
         if options.frame != "given":
-            src_rot, estimates["source"] = self._estimate_frame(src_mesh, src_rot, options.frame)
-            tgt_rot, estimates["target"] = self._estimate_frame(tgt_mesh, tgt_rot, options.frame)
+            src_rot, estimates["source"], doubt = self._estimate_frame(src_mesh, src_rot, options.frame)
+            warnings += [f"source {src_in.name}: {doubt}"] if doubt else []
+            tgt_rot, estimates["target"], doubt = self._estimate_frame(tgt_mesh, tgt_rot, options.frame)
+            warnings += [f"target {tgt_in.name}: {doubt}"] if doubt else []
         src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
         warnings += orientation_warnings(src_verts, f"source {src_in.name}")
         warnings += orientation_warnings(tgt_verts, f"target {tgt_in.name}", option="--target-up-axis")
@@ -433,7 +445,8 @@ class Matcher:
             "target_is_point_cloud": tgt_mesh.is_point_cloud,
             "frame": {"source_up_axis": options.up_axis, "target_up_axis": target_up,
                       "network": "metres, Y up, facing +Z", "option": options.frame,
-                      **{f"{role}_estimate": e.to_report() for role, e in estimates.items()}},
+                      **{f"{role}_estimate": {**e.to_report(), "used": e.confidence >= FRAME_DOUBT}
+                         for role, e in estimates.items()}},
             "units": {"option": options.units, "source_scale": src_scale, "target_scale": tgt_scale,
                       "rescaled": src_scale != 1.0 or tgt_scale != 1.0,
                       "source_bbox_diagonal": float(np.linalg.norm(np.ptp(src_mesh.verts, axis=0))),
