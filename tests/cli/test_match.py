@@ -53,7 +53,7 @@ def data(tmp_path_factory):
 
 
 def _run(capsys, *argv):
-    code = main(["match", *map(str, argv), "--threads", "1"])
+    code = main(["match", "--frame", "given", *map(str, argv), "--threads", "1"])  # spheres: no body's frame
     captured = capsys.readouterr()
     return code, captured.out, [line for line in captured.err.splitlines() if line.strip()]
 
@@ -381,7 +381,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
     pairs.write_text("".join(f"{root}/sphere.ply {root}/ellipsoid.off\n" for _ in range(16)))
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "ud2e", "match", "--pairs", str(pairs), "-o", str(out), "--checkpoint",
-            str(root / "tiny.pt"), "--workers", "2", "--threads", "2", "--network-only"]
+            str(root / "tiny.pt"), "--workers", "2", "--threads", "2", "--network-only", "--frame", "given"]
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                start_new_session=True)
     deadline = time.monotonic() + 120

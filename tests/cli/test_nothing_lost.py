@@ -41,7 +41,7 @@ def data(tmp_path_factory):
 def _run(capsys, data, *argv, pair=True):
     inputs = [data / "a.ply", data / "b.ply"] if pair else []
     code = main(["match", *map(str, inputs), *map(str, argv), "--checkpoint", str(data / "tiny.pt"),
-                 "--threads", "1", "--no-picture"])
+                 "--threads", "1", "--no-picture", "--frame", "given"])  # toy shapes: no body's frame
     captured = capsys.readouterr()
     return code, captured.out, [line for line in captured.err.splitlines() if line.strip()]
 

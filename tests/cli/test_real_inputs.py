@@ -49,7 +49,7 @@ def data(tmp_path_factory):
 
 
 def _run(capsys, *argv):
-    code = main(["match", *map(str, argv), "--threads", "1"])
+    code = main(["match", "--frame", "given", *map(str, argv), "--threads", "1"])  # a capsule, not a body
     captured = capsys.readouterr()
     return code, captured.out, [line for line in captured.err.splitlines() if line.strip()]
 

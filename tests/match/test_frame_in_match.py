@@ -56,29 +56,56 @@ def test_without_the_estimate_a_turned_target_fails(pair):
 def test_the_frame_option_is_checked():
     with pytest.raises(ValueError, match="--frame must be one of"):
         MatchOptions(frame="guess")
-    with pytest.raises(ValueError, match="cannot be combined with --frame estimate"):
-        MatchOptions(frame="estimate", turns=4)
+    with pytest.raises(ValueError, match="it needs --frame given"):
+        MatchOptions(turns=4)  # the default frame is estimated
+    assert MatchOptions(turns=4, frame="given").turns == 4
 
 
 class _DoubtfulEstimator:
-    """Always answers a half turn, with a low confidence."""
+    """Answers a half turn with a low confidence; with `sure_first`, the first input (the source) gets the
+    right answer (the identity) with a high one."""
+
+    def __init__(self, sure_first=False):
+        self.calls = 0
+        self.sure_first = sure_first
 
     def estimate(self, verts, faces=None, *, up=None):
         from ud2e.core.frame_estimator import FrameEstimate
 
+        self.calls += 1
+        if self.sure_first and self.calls == 1:
+            return FrameEstimate(rotation=np.eye(3), center=np.zeros(3), confidence=0.99)
         return FrameEstimate(rotation=yaw_rotation(180.0), center=np.zeros(3), confidence=0.3)
 
 
-def test_a_doubtful_estimate_keeps_the_given_frame_and_says_so(pair):
-    from ud2e.match.matcher import FRAME_DOUBT
+def test_a_doubtful_wrong_estimate_loses_to_the_given_frame_in_the_route(pair):
+    """The target's estimate (a half turn, confidence 0.3) and its given frame both go through the route; the
+    given frame's refit has the lower ARAP residual and is kept, so the match is right and the report says why.
+    (Measured: ARAP residual 0.0129 against 0.0237 for the half turn.)"""
+    source, target, truth, _ = pair
+    matcher = Matcher.from_checkpoint()
+    matcher._frame_estimator = _DoubtfulEstimator(sure_first=True)
+    result = matcher.match((source.verts, source.faces), (target.verts, target.faces),
+                           MatchOptions(picture=False, frame="estimate"))
+    frame = result.report["frame"]
+    assert frame["target_estimate"]["frame_used"] == "given" and frame["source_estimate"]["frame_used"] == "estimate"
+    tries = frame["tries"]
+    assert [(t["source"], t["target"]) for t in tries] == [("estimate", "estimate"), ("estimate", "given")]
+    kept = [t for t in tries if t["kept"]]
+    assert len(kept) == 1 and kept[0]["arap_residual"] == min(t["arap_residual"] for t in tries)
+    error = 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean()
+    assert error < 3.0  # the half turn was not applied
+
+
+def test_without_a_route_a_doubtful_estimate_keeps_the_given_frame_and_says_so(pair):
+    from ud2e.match.frames import FRAME_DOUBT
 
     source, target, truth, _ = pair
     matcher = Matcher.from_checkpoint()
     matcher._frame_estimator = _DoubtfulEstimator()
     result = matcher.match((source.verts, source.faces), (target.verts, target.faces),
-                           MatchOptions(picture=False, frame="estimate"))
+                           MatchOptions(picture=False, frame="estimate", spectral_k=0))
     assert 0.3 < FRAME_DOUBT
     assert sum("estimated frame is uncertain" in w for w in result.report["warnings"]) == 2
     assert result.report["frame"]["target_estimate"]["used"] is False
-    error = 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean()
-    assert error < 3.0  # the half turn was not applied
+    assert "tries" not in result.report["frame"]

@@ -1,6 +1,7 @@
-"""Issue 11: a target turned about the vertical, or lying Z-up, is matched about as well as the unturned one
-(within 1.5x of its error), or the result comes with a warning. The bundled model on the bundled demo pair
-(synthetic bodies with a known correspondence); `--turns 8` then recovers the turned target."""
+"""A target turned about the vertical, or lying Z-up, is matched about as well as the unturned one (within 1.5x
+of its error) by the default route, whose frames are estimated (`MatchOptions.frame`); no warning excuses a
+miss. The bundled model on the bundled demo pair (synthetic bodies with a known correspondence); in the given
+frame, `--turns 4` recovers a target turned back to front."""
 
 import importlib.resources
 from pathlib import Path
@@ -45,29 +46,27 @@ def test_the_unturned_right_match_is_not_warned_about(pair):
 
 
 @pytest.mark.parametrize("degrees", [45, 90, 135, 180])
-def test_a_turned_target_is_matched_or_warned(pair, unturned, degrees):
+def test_a_turned_target_is_matched(pair, unturned, degrees):
     matcher, target, truth = pair
     turned = target.verts @ yaw_rotation(degrees).T
     result = matcher.match(SOURCE, (turned, target.faces), MatchOptions(picture=False))
     err = error(result, target, truth)
-    warned = [w for w in result.report["warnings"]
-              if "may be wrong" in w or (w.startswith("target") and "turned sideways" in w)]
-    print(f"turned {degrees}: error {100 * err:.1f} cm (unturned {100 * unturned:.1f}), warnings {warned}")
-    assert err <= 1.5 * unturned or warned
+    print(f"turned {degrees}: error {100 * err:.1f} cm (unturned {100 * unturned:.1f})")
+    assert err <= 1.5 * unturned
+    assert result.report["warnings"] == []
 
 
-def test_a_z_up_target_is_matched_or_warned(pair, unturned):
+def test_a_z_up_target_is_matched(pair, unturned):
     matcher, target, truth = pair
     z_up = target.verts[:, [0, 2, 1]] * [1.0, -1.0, 1.0]  # Y up -> Z up (a rotation: +Y -> +Z, +Z -> -Y)
     result = matcher.match(SOURCE, (z_up, target.faces), MatchOptions(picture=False))
-    warned = [w for w in result.report["warnings"] if w.startswith("target") and "not upright" in w]
-    assert error(result, target, truth) <= 1.5 * unturned or warned
+    assert error(result, target, truth) <= 1.5 * unturned
 
 
 def test_turns_recover_a_target_turned_back_to_front(pair, unturned):
     matcher, target, truth = pair
     turned = target.verts @ yaw_rotation(180).T
-    result = matcher.match(SOURCE, (turned, target.faces), MatchOptions(picture=False, turns=4))
+    result = matcher.match(SOURCE, (turned, target.faces), MatchOptions(picture=False, turns=4, frame="given"))
     assert result.report["turns"]["chosen_deg"] == 180.0
     assert error(result, target, truth) <= 1.5 * unturned
 

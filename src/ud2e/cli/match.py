@@ -58,9 +58,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.add_argument("--template", default=None, help="watertight mesh to match through, for real scans "
                                                      "(default: none, a direct match)")
-    p.add_argument("--up-axis", choices=AXES, default="y",
+    p.add_argument("--up-axis", choices=AXES, default=None,
                    help="up axis of the source (and template); rotated onto the model's Y up (z: a Z-up body "
-                        "facing -Y ends up facing +Z)")
+                        "facing -Y ends up facing +Z); given, only the turn about it is estimated (default: y, "
+                        "and the whole frame estimated)")
     p.add_argument("--target-up-axis", choices=AXES, default=None,
                    help="up axis of the target (default: the same as --up-axis)")
     p.add_argument("--units", choices=UNITS, default="auto",
@@ -84,11 +85,12 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="farthest-point samples per shape on which --spectral iterates (default: 1000)")
     p.add_argument("--spectral-anchor", type=float, default=None, metavar="W",
                    help="weight of the deformed source's positions in ZoomOut (default: 4; 0: plain ZoomOut)")
-    p.add_argument("--frame", choices=("given", "estimate", "estimate-turn"), default="given",
-                   help="given: the inputs are in the frames --up-axis / --target-up-axis name; estimate: each "
-                        "input's up and facing are estimated by the bundled frame estimator (experimental: "
-                        "a median error of about 8 degrees on upright FAUST shapes, docs/BENCHMARKS.md); estimate-turn: "
-                        "the up axes as given, only the turn about them estimated")
+    p.add_argument("--frame", choices=("given", "estimate", "estimate-turn"), default=None,
+                   help="estimate: each input's up and facing are estimated by the bundled frame estimator "
+                        "(an uncertain one is tried with its alternatives, judged by the route); estimate-turn: "
+                        "the up axes as given, only the turn about them estimated; given: the inputs are in the "
+                        "frames --up-axis / --target-up-axis name (default: estimate; estimate-turn with "
+                        "--up-axis or --target-up-axis; given with --turns)")
     p.add_argument("--turns", type=int, default=1, metavar="N",
                    help="try N turns of the target about the vertical (8: every 45 degrees) and keep the one "
                         "whose map best keeps the surface's orientation, for bodies that do not face +Z (about "
@@ -127,13 +129,22 @@ def _options(args: argparse.Namespace):
             template=template, adapt_steps=args.adapt, adapt_lr=args.adapt_lr, latent_steps=args.latent_steps,
             latent_lr=args.latent_lr, refine_steps=args.refine, refine_lr=args.refine_lr,
             arap_weight=args.arap_weight, partial=args.partial, seed=args.seed, picture=not args.no_picture,
-            up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units, spectral_k=spectral,
+            up_axis=args.up_axis or "y", target_up_axis=args.target_up_axis, units=args.units, spectral_k=spectral,
             spectral_samples=defaults.spectral_samples if args.spectral_samples is None else args.spectral_samples,
             spectral_anchor=defaults.spectral_anchor if args.spectral_anchor is None else args.spectral_anchor,
-            turns=args.turns, frame=args.frame,
+            turns=args.turns, frame=_frame(args),
         )
     except ValueError as err:
         raise UsageError(str(err)) from None
+
+
+def _frame(args: argparse.Namespace) -> str:
+    """--frame, or its default: estimated, constrained by an up axis the user gave, given for --turns."""
+    if args.frame is not None:
+        return args.frame
+    if args.turns > 1:
+        return "given"
+    return "estimate-turn" if args.up_axis is not None or args.target_up_axis is not None else "estimate"
 
 
 def _summary(folder: Path, report: dict) -> str:

@@ -43,6 +43,7 @@ from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_res
 from ud2e.core.route import RouteOutcome, refine_route, refine_spectrally, representative_rows
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
+from ud2e.match.frames import FRAME_DOUBT, FRAME_SURE, FrameCandidate, best_try, frame_candidates
 from ud2e.match.maps import carry_attributes
 from ud2e.match.options import MatchOptions
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
@@ -62,9 +63,31 @@ DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this
 WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
 
 
-FRAME_DOUBT = 0.5  # below this confidence an estimated frame is not used
-FRAME_DOUBT_MEASURED = ("200 held-out synthetic bodies in random rotations, 6 of the 7 estimates more than 45 "
-                        "degrees off and 3.6% of the others fall below it")
+FRAME_DOUBT_MEASURED = ("600 estimates of held-out synthetic bodies in random rotations, 18 of the 21 more than 45 "
+                        "degrees off and 3.3% of the others fall below it")
+
+
+@dataclass
+class _Try:
+    """The pair matched in one choice of frames (before the outputs return to the target's frame)."""
+
+    src_rot: np.ndarray
+    tgt_rot: np.ndarray
+    src_verts: np.ndarray
+    src: PreparedShape
+    tgt: PreparedShape
+    deformed: np.ndarray
+    stages: dict
+    stage_scales: dict
+    route: RouteOutcome | None
+    warnings: list[str]
+    report: dict
+
+    @property
+    def residual(self) -> float:
+        """The ARAP residual of the deformation refitted to the route's map (inf without a refit)."""
+        fit = {} if self.route is None else self.route.report.get("fit", {})
+        return float(fit.get("arap_after", np.inf))
 
 
 def default_checkpoint() -> Path:
@@ -265,21 +288,18 @@ class Matcher:
             timings["prepare"] += time.perf_counter() - clock
         return self._templates[key]
 
-    def _estimate_frame(self, mesh: Mesh, given: np.ndarray, mode: str):
-        """The rotation into the network's frame for one input under `MatchOptions.frame`, the estimate, and a
-        warning when the estimate is doubtful (then the given rotation is kept). "estimate-turn" keeps the up
-        axis of `given` and estimates only the turn about it."""
+    def _frame_candidates(self, mesh: Mesh, given: np.ndarray, mode: str, judged: bool):
+        """The frames to try for one input under `MatchOptions.frame` (`ud2e.match.frames`) and its estimate.
+        "estimate-turn" keeps the up axis of `given` and estimates only the turn about it."""
+        if mode == "given":
+            return [FrameCandidate("given", given, None)], None
         if self._frame_estimator is None:
             from ud2e.core.frame_estimator import FrameEstimator
 
             self._frame_estimator = FrameEstimator.from_file()
         up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
         estimate = self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
-        if estimate.confidence < FRAME_DOUBT:
-            return given, estimate, (
-                f"its estimated frame is uncertain (confidence {estimate.confidence:.2f} < {FRAME_DOUBT}), so its "
-                f"given frame (--up-axis) is kept: on {FRAME_DOUBT_MEASURED}")
-        return estimate.rotation, estimate, None
+        return frame_candidates(estimate, given, judged=judged), estimate
 
     def _choose_turn(self, src: PreparedShape, tgt: PreparedShape, tgt_mesh: Mesh, turns: int,
                      options: MatchOptions) -> tuple[float, dict]:
@@ -338,6 +358,90 @@ class Matcher:
         turned = self._prepare(tgt_mesh, tgt.verts @ rotation.T, options.seed, "target", decimation)
         return turned, rotation @ tgt_rot
 
+    def _try(self, src_mesh: Mesh, tgt_mesh: Mesh, src_frame: FrameCandidate, tgt_frame: FrameCandidate,
+             src_scale: float, tgt_scale: float, names: tuple[str, str], options: MatchOptions,
+             timings: dict[str, float]) -> _Try:
+        """The pair brought into the network's frame by `src_frame` and `tgt_frame`, prepared and matched."""
+        clock = time.perf_counter()
+        src_rot, tgt_rot = src_frame.rotation, tgt_frame.rotation
+        src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
+        warnings = orientation_warnings(src_verts, f"source {names[0]}")
+        warnings += orientation_warnings(tgt_verts, f"target {names[1]}", option="--target-up-axis")
+        src = self._prepare(src_mesh, src_verts, options.seed, "source")
+        # The same seed for both: a shape is always prepared the same way, so a shape matched onto itself meets
+        # the network's self-referenced prediction exactly (`ud2e.core.inference`) and does not move.
+        tgt = self._prepare(tgt_mesh, tgt_verts, options.seed, "target")
+        warnings += [f"source {names[0]}: {w}" for w in src.warnings]
+        warnings += [f"target {names[1]}: {w}" for w in tgt.warnings]
+        timings["prepare"] += time.perf_counter() - clock
+
+        report: dict = {}
+        if options.turns > 1:
+            clock = time.perf_counter()
+            turn, report["turns"] = self._choose_turn(src, tgt, tgt_mesh, options.turns, options)
+            tgt, tgt_rot = self._turn(tgt, tgt_mesh, turn, tgt_rot, options)
+            warnings += _turn_warnings(report["turns"])
+            timings["turns"] = timings.get("turns", 0.0) + time.perf_counter() - clock
+        stage_scales = {"source->target": tgt_scale}
+        if options.template is None:
+            deformed, stages, route = self._direct(src, tgt, options, timings, tgt_scale)
+            stages = {"source->target": stages}
+        else:
+            deformed, stages, route, template_warnings, report["template"] = self._through_template(
+                src, tgt, options, timings, tgt_scale)
+            warnings += template_warnings
+            stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
+        return _Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, stages, stage_scales, route, warnings, report)
+
+    def _through_template(self, src: PreparedShape, tgt: PreparedShape,
+                          options: MatchOptions, timings: dict[str, float], tgt_scale: float):
+        """The template deformed onto the source and onto the target, the correspondence composed through it."""
+        tpl_mesh, tpl, tpl_scale, warnings = self._template(Path(options.template), options, timings)
+        on_source, to_source, _ = self._deform(tpl, src, options, timings)
+        on_target, to_target, _ = self._deform(tpl, tgt, options, timings)
+        clock = time.perf_counter()
+        face, bary = closest_points_on_mesh(src.verts, on_source, tpl_mesh.faces)
+        deformed = np.einsum("pk,pkd->pd", bary, on_target[tpl_mesh.faces[face]])
+        timings["deformation"] += time.perf_counter() - clock
+        stages = {"template->source": to_source, "template->target": to_target}
+        info = {"path": str(options.template), "vertices": len(tpl_mesh.verts),
+                "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
+        route = None
+        if options.spectral_k > 0:
+            route = refine_route(src, tgt, deformed, None, options.spectral, tgt_scale=tgt_scale)
+            timings["spectral"] += route.seconds["spectral"]
+        return deformed, stages, route, list(warnings), info
+
+    @staticmethod
+    def _frame_warnings(tries: list[_Try], kept: int, rival: int | None, labels: list[tuple[str, str]],
+                        names: tuple[str, str], src_estimate, tgt_estimate) -> list[str]:
+        """A frame estimate left unused without a route to judge by, and a kept try with a close rival whose
+        map differs (front and back may be swapped)."""
+        warnings = []
+        if len(tries) == 1:
+            for role, name, estimate, label in (("source", names[0], src_estimate, labels[0][0]),
+                                                ("target", names[1], tgt_estimate, labels[0][1])):
+                if estimate is not None and label == "given":
+                    warnings.append(f"{role} {name}: its estimated frame is uncertain (confidence "
+                                    f"{estimate.confidence:.2f} < {FRAME_DOUBT}), so its given frame (--up-axis) is "
+                                    f"kept: on {FRAME_DOUBT_MEASURED}")
+            return warnings
+        if rival is None:
+            return warnings
+        a, b = tries[kept], tries[rival]
+        if a.route is None or b.route is None:
+            return warnings
+        apart = np.linalg.norm(a.tgt.verts[a.route.correspondence] @ a.tgt_rot
+                               - b.tgt.verts[b.route.correspondence] @ b.tgt_rot, axis=1).mean()
+        size = float(np.linalg.norm(np.ptp(a.tgt.verts, axis=0)))
+        if apart > MAPS_APART * size:
+            warnings.append(
+                f"the frame of the pair is uncertain: the kept frames ({labels[kept][0]} for the source, "
+                f"{labels[kept][1]} for the target) fit only {b.residual / a.residual:.2f}x better than "
+                f"({labels[rival][0]}, {labels[rival][1]}), whose map differs (front and back may be swapped); "
+                "look at match.png, or pass --frame given with --up-axis")
+        return warnings
+
     # ------------------------------------------------------------------------------------------ public
 
     def match(self, source: MeshInput, target: MeshInput, options: MatchOptions | None = None) -> MatchResult:
@@ -367,54 +471,47 @@ class Matcher:
 
         clock = time.perf_counter()
         target_up = options.target_up_axis or options.up_axis
-        src_rot, tgt_rot = up_axis_rotation(options.up_axis), up_axis_rotation(target_up)
         src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
-        estimates = {}
-        if options.frame != "given":
-            src_rot, estimates["source"], doubt = self._estimate_frame(src_mesh, src_rot, options.frame)
-            warnings += [f"source {src_in.name}: {doubt}"] if doubt else []
-            tgt_rot, estimates["target"], doubt = self._estimate_frame(tgt_mesh, tgt_rot, options.frame)
-            warnings += [f"target {tgt_in.name}: {doubt}"] if doubt else []
-        src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
-        warnings += orientation_warnings(src_verts, f"source {src_in.name}")
-        warnings += orientation_warnings(tgt_verts, f"target {tgt_in.name}", option="--target-up-axis")
-        src = self._prepare(src_mesh, src_verts, options.seed, "source")
-        # The same seed for both: a shape is always prepared the same way, so a shape matched onto itself meets
-        # the network's self-referenced prediction exactly (`ud2e.core.inference`) and does not move.
-        tgt = self._prepare(tgt_mesh, tgt_verts, options.seed, "target")
-        warnings += [f"source {src_in.name}: {w}" for w in src.warnings]
-        warnings += [f"target {tgt_in.name}: {w}" for w in tgt.warnings]
+        judged = options.template is None and options.spectral_k > 0  # tries are judged by the route's refit
+        src_frames, src_estimate = self._frame_candidates(src_mesh, up_axis_rotation(options.up_axis),
+                                                          options.frame, judged)
+        tgt_frames, tgt_estimate = self._frame_candidates(tgt_mesh, up_axis_rotation(target_up), options.frame,
+                                                          judged)
         timings["prepare"] += time.perf_counter() - clock
+        names = (src_in.name, tgt_in.name)
 
-        report: dict = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
-                        "source_format": None if src_in.path is None else src_in.path.suffix.lower()}
-        if options.turns > 1:
-            clock = time.perf_counter()
-            turn, report["turns"] = self._choose_turn(src, tgt, tgt_mesh, options.turns, options)
-            tgt, tgt_rot = self._turn(tgt, tgt_mesh, turn, tgt_rot, options)
-            warnings += _turn_warnings(report["turns"])
-            timings["turns"] = time.perf_counter() - clock
-        stage_scales = {"source->target": tgt_scale}
-        if options.template is None:
-            deformed, stages, route = self._direct(src, tgt, options, timings, tgt_scale)
-            stages = {"source->target": stages}
-        else:
-            tpl_mesh, tpl, tpl_scale, tpl_warnings = self._template(Path(options.template), options, timings)
-            warnings += tpl_warnings
-            on_source, to_source, _ = self._deform(tpl, src, options, timings)
-            on_target, to_target, _ = self._deform(tpl, tgt, options, timings)
-            clock = time.perf_counter()
-            face, bary = closest_points_on_mesh(src.verts, on_source, tpl_mesh.faces)
-            deformed = np.einsum("pk,pkd->pd", bary, on_target[tpl_mesh.faces[face]])
-            timings["deformation"] += time.perf_counter() - clock
-            stages = {"template->source": to_source, "template->target": to_target}
-            stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
-            report["template"] = {"path": str(options.template), "vertices": len(tpl_mesh.verts),
-                                  "decimated": len(tpl.decimation.verts), "unit_scale": tpl_scale}
-            route = None
-            if options.spectral_k > 0:
-                route = refine_route(src, tgt, deformed, None, options.spectral, tgt_scale=tgt_scale)
-                timings["spectral"] += route.seconds["spectral"]
+        # The target's candidates with the source's first frame, then the source's with the target's winner.
+        tries = [self._try(src_mesh, tgt_mesh, s, t, src_scale, tgt_scale, names, options, timings)
+                 for s, t in [(src_frames[0], t) for t in tgt_frames]]
+        labels = [(src_frames[0].label, t.label) for t in tgt_frames]
+        kept, rival = best_try([t.residual for t in tries])
+        chosen_target = tgt_frames[kept]
+        for s in src_frames[1:]:
+            tries.append(self._try(src_mesh, tgt_mesh, s, chosen_target, src_scale, tgt_scale, names, options,
+                                   timings))
+            labels.append((s.label, chosen_target.label))
+        if len(src_frames) > 1:
+            kept, rival = best_try([t.residual for t in tries])
+        best = tries[kept]
+        tgt_rot, src_verts, src, tgt = best.tgt_rot, best.src_verts, best.src, best.tgt
+        deformed, stages, stage_scales, route = best.deformed, best.stages, best.stage_scales, best.route
+        warnings += best.warnings + self._frame_warnings(tries, kept, rival, labels, names, src_estimate,
+                                                          tgt_estimate)
+        report = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
+                  "source_format": None if src_in.path is None else src_in.path.suffix.lower(), **best.report}
+        frame_report = {"source_up_axis": options.up_axis, "target_up_axis": target_up,
+                        "network": "metres, Y up, facing +Z", "option": options.frame}
+        for role, estimate in (("source", src_estimate), ("target", tgt_estimate)):
+            if estimate is not None:
+                used = labels[kept][0 if role == "source" else 1]
+                frame_report[f"{role}_estimate"] = {**estimate.to_report(), "used": used == "estimate",
+                                                    "frame_used": used}
+        if len(tries) > 1:
+            frame_report["tries"] = [{"source": a, "target": b, "arap_residual": t.residual, "kept": i == kept}
+                                     for i, ((a, b), t) in enumerate(zip(labels, tries))]
+            frame_report["tries_note"] = (f"an estimate below confidence {FRAME_SURE} is tried with its alternatives "
+                                          "and the given frame; the try whose deformation, refitted to the route's "
+                                          "map, has the lowest ARAP residual is kept (ud2e.match.frames)")
         if route is None:
             correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
         else:
@@ -443,10 +540,7 @@ class Matcher:
                          "source_nodes": int(src.prepared.nodes.shape[0]),
                          "distinct_target_vertices": int(len(np.unique(correspondence)))},
             "target_is_point_cloud": tgt_mesh.is_point_cloud,
-            "frame": {"source_up_axis": options.up_axis, "target_up_axis": target_up,
-                      "network": "metres, Y up, facing +Z", "option": options.frame,
-                      **{f"{role}_estimate": {**e.to_report(), "used": e.confidence >= FRAME_DOUBT}
-                         for role, e in estimates.items()}},
+            "frame": frame_report,
             "units": {"option": options.units, "source_scale": src_scale, "target_scale": tgt_scale,
                       "rescaled": src_scale != 1.0 or tgt_scale != 1.0,
                       "source_bbox_diagonal": float(np.linalg.norm(np.ptp(src_mesh.verts, axis=0))),
@@ -464,6 +558,7 @@ class Matcher:
         return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report, refined_t2s)
 
 
+MAPS_APART = 0.05  # two maps whose images lie this share of the target's size apart (mean) differ
 TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")
 TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it

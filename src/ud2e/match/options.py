@@ -43,10 +43,11 @@ class MatchOptions:
         spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
         spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
             ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
-        frame: "given": each input is in the frame its up axis names (`up_axis`, `target_up_axis`);
-            "estimate": each input's canonical frame (up and facing) is estimated by the bundled frame
-            estimator (`ud2e.core.frame_estimator`), the up axes ignored; "estimate-turn": the up axes are
-            taken as given and only each input's turn about its up axis is estimated.
+        frame: "estimate" (the default): each input's canonical frame (up and facing) is estimated by the
+            bundled frame estimator (`ud2e.core.frame_estimator`), the up axes ignored; an uncertain estimate
+            is tried with its alternatives and the given frame, judged by the route (`ud2e.match.frames`);
+            "estimate-turn": the up axes are taken as given and only each input's turn about its up axis is
+            estimated; "given": each input is in the frame its up axis names (`up_axis`, `target_up_axis`).
         turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
             the network and scored by its refined map's orientation score; the best is kept (for bodies that
             do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
@@ -70,7 +71,7 @@ class MatchOptions:
     spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
     spectral_anchor: float = ANCHOR_WEIGHT
     turns: int = 1
-    frame: str = "given"
+    frame: str = "estimate"
 
     def __post_init__(self) -> None:
         """Every check of an option lives here (the command line only passes these messages on); each names
@@ -107,8 +108,8 @@ class MatchOptions:
         if self.frame not in FRAMES:
             raise ValueError(f"--frame must be one of {', '.join(FRAMES)}, got {self.frame!r} (MatchOptions.frame)")
         if self.frame != "given" and self.turns > 1:
-            raise ValueError("--turns tries turns of a target in its given frame; it cannot be combined with "
-                             f"--frame {self.frame} (MatchOptions.frame)")
+            raise ValueError("--turns tries turns of a target in its given frame; it needs --frame given "
+                             f"(MatchOptions.frame='given'), not {self.frame} (MatchOptions.frame)")
         validate_frame(self.up_axis, self.units)
         if self.target_up_axis is not None:
             validate_frame(self.target_up_axis, self.units, what="target_up_axis")

@@ -1,0 +1,79 @@
+"""Which frames an input is tried in before the network (`MatchOptions.frame`), and how the tries are judged.
+
+An input's frame is the rotation that brings it into the network's frame (Y up, facing +Z). With
+`frame="given"` it is the one its up axis names. Otherwise the bundled frame estimator
+(`ud2e.core.frame_estimator`) estimates it; an estimate at or above FRAME_SURE is used alone. Below it, the
+estimate's alternatives and the given frame become candidates too (at most FRAME_CANDIDATES, none within
+SAME_FRAME_DEGREES of another): the default route matches the pair in each, and the try whose refitted
+deformation has the lowest ARAP residual is kept (`best_try`). Judged so, a body presented back to front
+loses: its deformation must turn the body inside out, which no field of near-rigid node motions does cheaply.
+Without a route to judge by (network only, a template), an estimate below FRAME_DOUBT keeps the given frame.
+
+Measured on held-out synthetic bodies (`ud2e synth --seed 1`, never trained on; docs/BENCHMARKS.md "Frame
+candidates"): below 0.9 lie 12.5% of 600 estimates in random rotations and all 21 that are more than 45 degrees
+off; on 48 pairs with the target turned by 0, 90, 180 and 270 degrees, the lowest ARAP residual picked a
+turn whose map was within 1 cm of the best turn's in 46 pairs, and preferred 0 to 180 degrees in 47.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ud2e.mesh.principal_axes import rotation_angle
+
+__all__ = ["CLOSE_RIVAL", "FRAME_DOUBT", "FRAME_SURE", "FrameCandidate", "best_try", "frame_candidates"]
+
+FRAME_SURE = 0.9  # an estimate at least this confident is used alone
+FRAME_DOUBT = 0.5  # with nothing to judge candidates by, an estimate below this keeps the given frame
+FRAME_CANDIDATES = 3  # at most this many frames per input are tried
+SAME_FRAME_DEGREES = 20.0  # frames closer than this are one candidate
+CLOSE_RIVAL = 1.10  # a try whose ARAP residual is within this factor of the kept one's is a close rival
+
+
+@dataclass(frozen=True)
+class FrameCandidate:
+    """One frame to try for an input: where it comes from ("estimate", "alternative 1", "given"), the
+    rotation into the network's frame, and the estimator's confidence in it (None for the given frame)."""
+
+    label: str
+    rotation: np.ndarray
+    confidence: float | None
+
+    def to_report(self) -> dict:
+        return {"label": self.label, "confidence": None if self.confidence is None else round(self.confidence, 4)}
+
+
+def frame_candidates(estimate, given: np.ndarray, *, judged: bool) -> list[FrameCandidate]:
+    """The frames to try for one input, most trusted first.
+
+    Args:
+        estimate: the input's `FrameEstimate`.
+        given: (3, 3) the rotation its up axis names.
+        judged: whether the tries can be judged by the route (otherwise one frame is returned).
+    """
+    best = FrameCandidate("estimate", estimate.rotation, estimate.confidence)
+    given_frame = FrameCandidate("given", given, None)
+    if estimate.confidence >= FRAME_SURE:
+        return [best]
+    if not judged:
+        return [best if estimate.confidence >= FRAME_DOUBT else given_frame]
+    pool = [best] + [FrameCandidate(f"alternative {n}", rot, conf)
+                     for n, (rot, conf) in enumerate(estimate.alternatives, start=1)]
+    chosen: list[FrameCandidate] = []
+    for candidate in [pool[0], *pool[1:2], given_frame, *pool[2:]]:
+        if len(chosen) == FRAME_CANDIDATES:
+            break
+        if all(rotation_angle(candidate.rotation, c.rotation) >= SAME_FRAME_DEGREES for c in chosen):
+            chosen.append(candidate)
+    return chosen
+
+
+def best_try(residuals: list[float]) -> tuple[int, int | None]:
+    """The index of the try with the lowest ARAP residual, and of a close rival (within CLOSE_RIVAL of it), if
+    any. A residual that is not finite (the try had no refit) never wins over one that is."""
+    values = np.array([r if np.isfinite(r) else np.inf for r in residuals], dtype=np.float64)
+    kept = int(np.argmin(values))
+    rivals = [i for i in np.argsort(values) if i != kept and values[i] <= CLOSE_RIVAL * values[kept]]
+    return kept, (int(rivals[0]) if rivals else None)

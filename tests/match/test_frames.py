@@ -1,0 +1,44 @@
+"""Which frames an input is tried in (`ud2e.match.frames`), and which try is kept."""
+
+import numpy as np
+
+from ud2e.core.frame_estimator import FrameEstimate
+from ud2e.match.frames import CLOSE_RIVAL, FRAME_DOUBT, FRAME_SURE, best_try, frame_candidates
+from ud2e.mesh.frame import yaw_rotation
+
+
+def _estimate(confidence, *alternatives):
+    return FrameEstimate(rotation=yaw_rotation(0.0), center=np.zeros(3), confidence=confidence,
+                         alternatives=tuple((yaw_rotation(a), c) for a, c in alternatives))
+
+
+GIVEN = yaw_rotation(90.0)
+
+
+def test_a_sure_estimate_is_tried_alone():
+    frames = frame_candidates(_estimate(FRAME_SURE, (180.0, 0.05)), GIVEN, judged=True)
+    assert [f.label for f in frames] == ["estimate"]
+
+
+def test_an_unsure_estimate_brings_its_first_alternative_and_the_given_frame():
+    frames = frame_candidates(_estimate(0.6, (180.0, 0.3), (270.0, 0.1)), GIVEN, judged=True)
+    assert [f.label for f in frames] == ["estimate", "alternative 1", "given"]
+    assert np.allclose(frames[1].rotation, yaw_rotation(180.0)) and frames[2].confidence is None
+
+
+def test_frames_closer_than_twenty_degrees_are_one_candidate():
+    frames = frame_candidates(_estimate(0.6, (10.0, 0.3), (270.0, 0.1)), yaw_rotation(-5.0), judged=True)
+    assert [f.label for f in frames] == ["estimate", "alternative 2"]
+
+
+def test_without_a_judge_one_frame_is_kept_by_the_confidence():
+    assert [f.label for f in frame_candidates(_estimate(0.6, (180.0, 0.3)), GIVEN, judged=False)] == ["estimate"]
+    low = frame_candidates(_estimate(FRAME_DOUBT - 0.01, (180.0, 0.3)), GIVEN, judged=False)
+    assert [f.label for f in low] == ["given"] and np.allclose(low[0].rotation, GIVEN)
+
+
+def test_the_lowest_residual_is_kept_and_a_close_one_is_its_rival():
+    assert best_try([0.02, 0.01, 0.03]) == (1, None)
+    assert best_try([0.02, 0.01 * CLOSE_RIVAL * 0.999, 0.01]) == (2, 1)
+    assert best_try([np.inf, 0.5]) == (1, None)
+    assert best_try([np.inf]) == (0, None)
