@@ -42,7 +42,8 @@ def files(tmp_path_factory):
 
 
 def run_cli(*argv) -> int:
-    return main([str(a) for a in argv])
+    """Spheres and boxes have no body's frame: these tests take the meshes as they are (--frame given)."""
+    return main([str(a) for a in argv] + ([] if "--frame" in map(str, argv) else ["--frame", "given"]))
 
 
 def test_retrieve_ranks_the_copy_first_and_writes_outputs(files, tmp_path):

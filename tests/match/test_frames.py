@@ -42,3 +42,23 @@ def test_the_lowest_residual_is_kept_and_a_close_one_is_its_rival():
     assert best_try([0.02, 0.01 * CLOSE_RIVAL * 0.999, 0.01]) == (2, 1)
     assert best_try([np.inf, 0.5]) == (1, None)
     assert best_try([np.inf]) == (0, None)
+
+
+def test_an_up_axis_given_constrains_only_that_inputs_estimate():
+    from ud2e.match.options import MatchOptions
+
+    assert MatchOptions().frame_mode("source") == MatchOptions().frame_mode("target") == "estimate"
+    target_only = MatchOptions(target_up_axis="z")
+    assert target_only.frame_mode("source") == "estimate" and target_only.frame_mode("target") == "estimate-turn"
+    assert target_only.source_up == "y" and target_only.target_up == "z"
+    both = MatchOptions(up_axis="z")
+    assert both.frame_mode("source") == both.frame_mode("target") == "estimate-turn" and both.target_up == "z"
+    assert MatchOptions(frame="given", up_axis="z").frame_mode("target") == "given"
+
+
+def test_the_picture_stands_each_input_up_by_the_rotation_its_match_used():
+    from ud2e.viz.match_picture import _rotation
+
+    turned = yaw_rotation(123.0)
+    assert np.allclose(_rotation({"target_rotation": turned.tolist(), "target_up_axis": "z"}, "target"), turned)
+    assert np.allclose(_rotation({"source_up_axis": "y"}, "source"), np.eye(3))

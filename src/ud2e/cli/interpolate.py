@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 
 from ud2e.cli.common import UsageError
-from ud2e.cli.latent_common import add_common_arguments, check_out, make_out, network_scale, open_model, read_mesh
+from ud2e.cli.latent_common import NetworkFrame, add_common_arguments, check_out, make_out, network_scale, open_model, read_mesh
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -41,14 +41,20 @@ def run(args: argparse.Namespace) -> int:
     src_mesh, src_fixed = (t0_mesh, t0_fixed) if args.source is None else read_mesh(args.source)
     scale = network_scale(t0_fixed.verts)  # one factor for all meshes: they share units
     model, config, _ = open_model(args)
+    frame = NetworkFrame(args.frame, "interpolate")
+    rotations = {name: frame.rotation(mesh.verts * scale, mesh.faces, path)
+                 for name, mesh, path in (("t0", t0_fixed, args.t0), ("t1", t1_fixed, args.t1))}
+    rotations["source"] = (rotations["t0"] if args.source is None
+                           else frame.rotation(src_fixed.verts * scale, src_fixed.faces, args.source))
 
-    def prepare(mesh):
-        return prepare_mesh(mesh.verts * scale, mesh.faces, config.geometry, seed=args.seed)
+    def prepare(mesh, name):
+        return prepare_mesh(frame.turn(mesh.verts * scale, rotations[name]), mesh.faces, config.geometry, seed=args.seed)
 
-    t0, t1 = prepare(t0_fixed), prepare(t1_fixed)
-    source = t0 if args.source is None else prepare(src_fixed)
+    t0, t1 = prepare(t0_fixed, "t0"), prepare(t1_fixed, "t1")
+    source = t0 if args.source is None else prepare(src_fixed, "source")
     h0, h1 = global_embedding(model, t0), global_embedding(model, t1)
-    frames = [f / scale for f in interpolate(model, source, h0, h1, ts, centers=(t0.center, t1.center), targets=(t0, t1))]
+    decoded = interpolate(model, source, h0, h1, ts, centers=(t0.center, t1.center), targets=(t0, t1))
+    frames = [frame.turn_back(f, rotations["source"]) / scale for f in decoded]  # in the source's orientation
 
     make_out(out)
     width = max(2, len(str(len(frames) - 1)))

@@ -7,7 +7,8 @@ import json
 import os
 from pathlib import Path
 
-from ud2e.cli.common import UsageError, add_device_argument, add_threads_argument, pick_device, set_threads
+from ud2e.cli.common import (UsageError, add_device_argument, add_threads_argument, pick_device, print_warnings,
+                             set_threads)
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,8 +19,57 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
                         "command writes are replaced, nothing else is touched")
     p.add_argument("--checkpoint", default=None, help="trained checkpoint (default: the bundled model)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchy of every shape")
+    p.add_argument("--frame", choices=("estimate", "given"), default="estimate",
+                   help="estimate: each mesh is turned into the network's frame (Y up, facing +Z) by the bundled "
+                        "frame estimator before it is encoded, so meshes may come in any orientation; outputs "
+                        "keep their mesh's orientation; given: the meshes are in that frame already")
     add_device_argument(p)
     add_threads_argument(p)
+
+
+class NetworkFrame:
+    """Turns meshes into the network's frame about their own centroids (`--frame`), and shapes back.
+
+    With "estimate", each mesh takes the bundled frame estimator's rotation (`ud2e.core.frame_estimator`);
+    an estimate below `ud2e.match.frames.FRAME_DOUBT` keeps the mesh as it is, with a warning on stderr (there is
+    no route here to judge alternatives by). Centroids stay where they are, so positions keep their meaning.
+    """
+
+    def __init__(self, mode: str, command: str, *, quiet: bool = False):
+        self.mode, self.command, self.quiet = mode, command, quiet
+        self._estimator = None
+
+    def rotation(self, verts, faces, name: str):
+        """The rotation that turns this mesh into the network's frame (the identity for --frame given)."""
+        import numpy as np
+
+        if self.mode == "given":
+            return np.eye(3)
+        from ud2e.match.frames import FRAME_DOUBT
+
+        if self._estimator is None:
+            from ud2e.core.frame_estimator import FrameEstimator
+
+            self._estimator = FrameEstimator.from_file()
+        estimate = self._estimator.estimate(verts, faces)
+        if estimate.confidence < FRAME_DOUBT:
+            print_warnings(self.command, [f"{name}: its estimated frame is uncertain (confidence "
+                                          f"{estimate.confidence:.2f} < {FRAME_DOUBT}); it is used as it is (--frame "
+                                          "given)"], quiet=self.quiet)
+            return np.eye(3)
+        return estimate.rotation
+
+    @staticmethod
+    def turn(verts, rotation):
+        """`verts` turned by `rotation` about their centroid."""
+        center = verts.mean(axis=0)
+        return (verts - center) @ rotation.T + center
+
+    @staticmethod
+    def turn_back(verts, rotation):
+        """`verts` turned back by `rotation` about their centroid (the inverse of `turn`)."""
+        center = verts.mean(axis=0)
+        return (verts - center) @ rotation + center
 
 
 def check_out(args: argparse.Namespace) -> Path:

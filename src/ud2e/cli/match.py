@@ -89,8 +89,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="estimate: each input's up and facing are estimated by the bundled frame estimator "
                         "(an uncertain one is tried with its alternatives, judged by the route); estimate-turn: "
                         "the up axes as given, only the turn about them estimated; given: the inputs are in the "
-                        "frames --up-axis / --target-up-axis name (default: estimate; estimate-turn with "
-                        "--up-axis or --target-up-axis; given with --turns)")
+                        "frames --up-axis / --target-up-axis name (default: estimate, each input's estimate "
+                        "constrained to its up axis where one is given; given with --turns)")
     p.add_argument("--turns", type=int, default=1, metavar="N",
                    help="try N turns of the target about the vertical (8: every 45 degrees) and keep the one "
                         "whose map best keeps the surface's orientation, for bodies that do not face +Z (about "
@@ -129,7 +129,7 @@ def _options(args: argparse.Namespace):
             template=template, adapt_steps=args.adapt, adapt_lr=args.adapt_lr, latent_steps=args.latent_steps,
             latent_lr=args.latent_lr, refine_steps=args.refine, refine_lr=args.refine_lr,
             arap_weight=args.arap_weight, partial=args.partial, seed=args.seed, picture=not args.no_picture,
-            up_axis=args.up_axis or "y", target_up_axis=args.target_up_axis, units=args.units, spectral_k=spectral,
+            up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units, spectral_k=spectral,
             spectral_samples=defaults.spectral_samples if args.spectral_samples is None else args.spectral_samples,
             spectral_anchor=defaults.spectral_anchor if args.spectral_anchor is None else args.spectral_anchor,
             turns=args.turns, frame=_frame(args),
@@ -139,12 +139,10 @@ def _options(args: argparse.Namespace):
 
 
 def _frame(args: argparse.Namespace) -> str:
-    """--frame, or its default: estimated, constrained by an up axis the user gave, given for --turns."""
+    """--frame, or its default: estimated (an up axis given constrains it), given for --turns."""
     if args.frame is not None:
         return args.frame
-    if args.turns > 1:
-        return "given"
-    return "estimate-turn" if args.up_axis is not None or args.target_up_axis is not None else "estimate"
+    return "given" if args.turns > 1 else "estimate"
 
 
 def _summary(folder: Path, report: dict) -> str:

@@ -17,7 +17,8 @@ import sys
 from pathlib import Path
 
 from ud2e.cli.common import UsageError, print_warnings
-from ud2e.cli.latent_common import add_common_arguments, check_out, make_out, network_scale, open_model, read_mesh
+from ud2e.cli.latent_common import (NetworkFrame, add_common_arguments, check_out, make_out, network_scale, open_model,
+                                   read_mesh)
 from ud2e.cli.latent_common import write_json
 
 CACHE_FORMAT = "ud2e-embeddings-v2"
@@ -34,18 +35,20 @@ def add_parser(sub) -> argparse.ArgumentParser:
     return p
 
 
-def _fingerprint(checkpoint: Path, spec: str, count: int, config, seed: int) -> str:
+def _fingerprint(checkpoint: Path, spec: str, count: int, config, seed: int, frame: str) -> str:
     digest = hashlib.sha256()
     with open(checkpoint, "rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
-    settings = {"spec": spec, "count": count, "geometry": config.geometry.__dict__, "seed": seed, "scale": "human"}
+    settings = {"spec": spec, "count": count, "geometry": config.geometry.__dict__, "seed": seed, "scale": "human",
+                "frame": frame}
     digest.update(json.dumps(settings, sort_keys=True, default=str).encode())
     return digest.hexdigest()
 
 
-def _embed_candidates(model, config, dataset, args) -> tuple[list[int], list[str], list, list[dict]]:
-    """Global features of every candidate that can be read and prepared; the others are skipped and listed."""
+def _embed_candidates(model, config, dataset, args, frame) -> tuple[list[int], list[str], list, list[dict]]:
+    """Global features of every candidate that can be read and prepared (each turned into the network's frame by
+    `frame`); the others are skipped and listed."""
     from tqdm import tqdm
 
     from ud2e.apps.latent import global_embedding, prepare_mesh
@@ -58,6 +61,7 @@ def _embed_candidates(model, config, dataset, args) -> tuple[list[int], list[str
             verts, faces = _shape_mesh(shape, dataset)
             fixed, _ = validate_mesh(verts, faces, name=shape.name)
             verts = fixed.verts * network_scale(fixed.verts)
+            verts = frame.turn(verts, frame.rotation(verts, fixed.faces, f"candidate {i} ({shape.name})"))
             prepared = prepare_mesh(verts, fixed.faces, config.geometry, seed=args.seed)
         except (ValueError, OSError, RuntimeError, IndexError) as err:
             reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -123,16 +127,18 @@ def run(args: argparse.Namespace) -> int:
     if len(dataset) == 0:
         raise UsageError(f"--candidates {args.candidates} holds no shapes")
     model, config, ckpt = open_model(args)
+    frame = NetworkFrame(args.frame, "retrieve", quiet=args.quiet)  # after every check: it is work
+    query_verts = frame.turn(query_verts, frame.rotation(query_verts, query_fixed.faces, str(args.query)))
     make_out(out)
 
     cache_path = out / "embeddings.npz"
-    fingerprint = _fingerprint(ckpt, str(args.candidates), len(dataset), config, args.seed) if args.cache else ""
+    fingerprint = _fingerprint(ckpt, str(args.candidates), len(dataset), config, args.seed, args.frame) if args.cache else ""
     cached = _load_cache(cache_path, fingerprint) if args.cache else None
     skipped: list[dict] = []
     if cached is not None:
         indices, names, features = cached
     else:
-        indices, names, rows, skipped = _embed_candidates(model, config, dataset, args)
+        indices, names, rows, skipped = _embed_candidates(model, config, dataset, args, frame)
         if not rows:
             raise UsageError(f"--candidates {args.candidates}: none of its {len(dataset)} shapes could be read")
         features = torch.stack(rows).numpy()

@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import argparse
 
-from ud2e.cli.latent_common import add_common_arguments, check_out, make_out, network_scale, open_model, read_mesh
+from ud2e.cli.latent_common import (NetworkFrame, add_common_arguments, check_out, make_out, network_scale, open_model,
+                                   read_mesh)
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
@@ -33,10 +34,14 @@ def run(args: argparse.Namespace) -> int:
     meshes = [read_mesh(path) for path in (args.a0, args.a1, args.b0)]
     scale = network_scale(meshes[0][1].verts)  # one factor for all three: they share units
     model, config, _ = open_model(args)
+    frame = NetworkFrame(args.frame, "transfer")
+    rotations = [frame.rotation(fixed.verts * scale, fixed.faces, path)
+                 for (_, fixed), path in zip(meshes, (args.a0, args.a1, args.b0))]
     a0, a1, b0 = (
-        prepare_mesh(fixed.verts * scale, fixed.faces, config.geometry, seed=args.seed) for _, fixed in meshes
+        prepare_mesh(frame.turn(fixed.verts * scale, rot), fixed.faces, config.geometry, seed=args.seed)
+        for (_, fixed), rot in zip(meshes, rotations)
     )
-    b1 = transfer_pose(model, a0, a1, b0) / scale
+    b1 = frame.turn_back(transfer_pose(model, a0, a1, b0), rotations[2]) / scale  # in B0's own orientation
 
     make_out(out)
     b0_mesh = meshes[2][0]

@@ -2,9 +2,12 @@
 
 Inputs (files, `trimesh.Trimesh` objects or arrays; `ud2e.match.inputs`) of any resolution and connectivity
 are validated and brought into the network's frame (`ud2e.mesh.frame`: metres, Y up, facing +Z), each on
-its own: rotated by its up axis (`MatchOptions.up_axis`, `target_up_axis`) and scaled by its own factor
-(guessed from its size, or from `MatchOptions.units`); then decimated and centred for the network
-(`inference.prepare_shape`); the predicted node transforms move the full-resolution source (section 4.1).
+its own: rotated by its estimated canonical frame (`ud2e.core.frame_estimator`; constrained to an up axis
+given in `MatchOptions`; an uncertain estimate is tried with its alternatives and the given frame, and the
+route's refit judges, `ud2e.match.frames`), or by its given up axis (`MatchOptions.frame="given"`), and
+scaled by its own factor (guessed from its size, or from `MatchOptions.units`); then decimated and centred
+for the network (`inference.prepare_shape`); the predicted node transforms move the full-resolution source
+(section 4.1).
 Optional test-time stages, in this order: fine-tuning a copy of the network on the pair (`ud2e.core.adapt`),
 target-latent optimization (the paper, section 4.4) and node-transform refinement (`ud2e.match.refine`). With a
 template (FAUST scans, section 4.4) the template is deformed onto the source and onto the target, and the
@@ -269,7 +272,7 @@ class Matcher:
     def _template(
         self, path: Path, options: MatchOptions, timings: dict[str, float]
     ) -> tuple[Mesh, PreparedShape, float, list[str]]:
-        key = (str(path.resolve()), options.seed, options.up_axis, options.units)
+        key = (str(path.resolve()), options.seed, options.source_up, options.units)
         if key not in self._templates:
             clock = time.perf_counter()
             loaded = load_input(path, "template", allow_point_cloud=False)
@@ -278,7 +281,7 @@ class Matcher:
                 warnings.append(f"template {path}: not watertight (the paper uses a watertight template)")
             timings["load"] += time.perf_counter() - clock
             clock = time.perf_counter()
-            rot = up_axis_rotation(options.up_axis)
+            rot = up_axis_rotation(options.source_up)
             scale = input_scale(mesh.verts, options.units)
             verts = scale * mesh.verts @ rot.T
             warnings += orientation_warnings(verts, f"template {path}")
@@ -470,13 +473,12 @@ class Matcher:
         timings["load"] += time.perf_counter() - clock
 
         clock = time.perf_counter()
-        target_up = options.target_up_axis or options.up_axis
         src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
         judged = options.template is None and options.spectral_k > 0  # tries are judged by the route's refit
-        src_frames, src_estimate = self._frame_candidates(src_mesh, up_axis_rotation(options.up_axis),
-                                                          options.frame, judged)
-        tgt_frames, tgt_estimate = self._frame_candidates(tgt_mesh, up_axis_rotation(target_up), options.frame,
-                                                          judged)
+        src_frames, src_estimate = self._frame_candidates(src_mesh, up_axis_rotation(options.source_up),
+                                                          options.frame_mode("source"), judged)
+        tgt_frames, tgt_estimate = self._frame_candidates(tgt_mesh, up_axis_rotation(options.target_up),
+                                                          options.frame_mode("target"), judged)
         timings["prepare"] += time.perf_counter() - clock
         names = (src_in.name, tgt_in.name)
 
@@ -499,8 +501,12 @@ class Matcher:
                                                           tgt_estimate)
         report = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
                   "source_format": None if src_in.path is None else src_in.path.suffix.lower(), **best.report}
-        frame_report = {"source_up_axis": options.up_axis, "target_up_axis": target_up,
-                        "network": "metres, Y up, facing +Z", "option": options.frame}
+        frame_report = {"source_up_axis": options.source_up, "target_up_axis": options.target_up,
+                        "network": "metres, Y up, facing +Z", "option": options.frame,
+                        "source_mode": options.frame_mode("source"), "target_mode": options.frame_mode("target"),
+                        "source_rotation": np.round(best.src_rot, 6).tolist(),
+                        "target_rotation": np.round(best.tgt_rot, 6).tolist(),
+                        "rotation_note": "each input's rotation into the network's frame: verts @ R.T"}
         for role, estimate in (("source", src_estimate), ("target", tgt_estimate)):
             if estimate is not None:
                 used = labels[kept][0 if role == "source" else 1]

@@ -34,8 +34,9 @@ class MatchOptions:
         seed: seeds the randomized Graclus of every hierarchy.
         picture: render match.png (when saved).
         up_axis: the up axis of the source and the template ("y", "z", "x", "-y", "-z", "-x"), rotated onto
-            the network's +Y (`ud2e.mesh.frame`).
-        target_up_axis: the target's up axis; None: `up_axis`.
+            the network's +Y (`ud2e.mesh.frame`); None: not given (Y where a given frame is needed). A given
+            up axis constrains the source's estimated frame to it (only the turn about it is estimated).
+        target_up_axis: the target's up axis; None: `up_axis`; constrains the target's estimate likewise.
         units: "auto" (each input's own factor from its size), or "m", "cm", "mm", "in" for all inputs.
         spectral_k: eigenfunctions of the spectral refinement of the final map (`ud2e.mesh.zoomout`: ZoomOut
             seeded by the deformation's map and anchored to the deformed source; 0: off, the network alone).
@@ -44,10 +45,11 @@ class MatchOptions:
         spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
             ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
         frame: "estimate" (the default): each input's canonical frame (up and facing) is estimated by the
-            bundled frame estimator (`ud2e.core.frame_estimator`), the up axes ignored; an uncertain estimate
-            is tried with its alternatives and the given frame, judged by the route (`ud2e.match.frames`);
-            "estimate-turn": the up axes are taken as given and only each input's turn about its up axis is
-            estimated; "given": each input is in the frame its up axis names (`up_axis`, `target_up_axis`).
+            bundled frame estimator (`ud2e.core.frame_estimator`), constrained to its up axis where one is
+            given; an uncertain estimate is tried with its alternatives and the given frame, judged by the
+            route (`ud2e.match.frames`); "estimate-turn": every input's up axis is taken as given (Y where
+            none is) and only its turn about it estimated; "given": each input is in the frame its up axis
+            names.
         turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
             the network and scored by its refined map's orientation score; the best is kept (for bodies that
             do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).
@@ -64,7 +66,7 @@ class MatchOptions:
     partial: bool = False
     seed: int = 0
     picture: bool = True
-    up_axis: str = "y"
+    up_axis: str | None = None
     target_up_axis: str | None = None
     units: str = "auto"
     spectral_k: int = DEFAULT_SPECTRAL_K
@@ -110,9 +112,25 @@ class MatchOptions:
         if self.frame != "given" and self.turns > 1:
             raise ValueError("--turns tries turns of a target in its given frame; it needs --frame given "
                              f"(MatchOptions.frame='given'), not {self.frame} (MatchOptions.frame)")
-        validate_frame(self.up_axis, self.units)
+        validate_frame(self.source_up, self.units)
         if self.target_up_axis is not None:
             validate_frame(self.target_up_axis, self.units, what="target_up_axis")
+
+    @property
+    def source_up(self) -> str:
+        """The source's (and template's) up axis, Y when none is given."""
+        return self.up_axis or "y"
+
+    @property
+    def target_up(self) -> str:
+        """The target's up axis: its own, else the source's, else Y."""
+        return self.target_up_axis or self.up_axis or "y"
+
+    def frame_mode(self, role: str) -> str:
+        """How the frame of "source" or "target" is found: `frame`, or "estimate-turn" where an estimated
+        frame is constrained by an up axis the caller gave."""
+        given = self.up_axis if role == "source" else (self.target_up_axis or self.up_axis)
+        return "estimate-turn" if self.frame == "estimate" and given is not None else self.frame
 
     @property
     def spectral(self) -> SpectralSettings:

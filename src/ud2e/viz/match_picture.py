@@ -78,6 +78,13 @@ def error_colors(errors: Float[np.ndarray, " V"], top: float | None = None) -> t
     return colormaps["viridis"](scaled)[:, :3], top
 
 
+def _rotation(frame: dict, role: str) -> np.ndarray:
+    """The rotation that draws one input upright: the one its match used, else its up axis's."""
+    if frame.get(f"{role}_rotation") is not None:
+        return np.asarray(frame[f"{role}_rotation"], dtype=np.float64)
+    return up_axis_rotation(frame.get(f"{role}_up_axis", "y"))
+
+
 def _for_drawing(
     verts: np.ndarray, faces: np.ndarray, colors: np.ndarray, max_faces: int, max_points: int,
     reduction: tuple[np.ndarray, np.ndarray] | None = None,
@@ -127,7 +134,8 @@ def render_match_picture(
         deformed: (V, 3) the source deformed onto the target (in the target's frame).
         correspondence: (V,) the saved map, source vertex -> target vertex.
         title: a line above the panels.
-        frame: the report's "frame" ({"source_up_axis", "target_up_axis"}); None: both Y up.
+        frame: the report's "frame": each input is drawn upright by its "source_rotation" / "target_rotation"
+            (the rotation the match used), else by its "source_up_axis" / "target_up_axis"; None: as it is.
         errors: (V,) error of every source vertex's match against a ground truth, or None.
         error_unit: the unit of `errors`: "cm", "mm" or "m" draw them on the absolute scale ERROR_TOP (10 cm
             and above yellow), any other on 0 to their 95th percentile; the colour bar says which.
@@ -138,8 +146,8 @@ def render_match_picture(
         `path`.
     """
     frame = frame or {}
-    src_rot = up_axis_rotation(frame.get("source_up_axis", "y"))
-    tgt_rot = up_axis_rotation(frame.get("target_up_axis", "y"))
+    src_rot = _rotation(frame, "source")
+    tgt_rot = _rotation(frame, "target")
     deformed = np.asarray(deformed, dtype=np.float64)
     if deformed.shape != source.verts.shape:
         raise ValueError(f"deformed must be {source.verts.shape} like the source, got {deformed.shape}")
