@@ -262,3 +262,28 @@ def test_the_default_route_is_evaluated_on_its_own_map(model):
         assert pair["default_route"]["geo"] < 0.85 * pair["model"]["geo"]
     with pytest.raises(ValueError, match="spectral_k"):
         fast(spectral_k=2).validate()
+
+
+class Turned(Blobs):
+    """The blobs, each in its own seeded random orientation."""
+
+    def __getitem__(self, i):
+        from ud2e.mesh.principal_axes import random_rotations
+
+        shape = super().__getitem__(i)
+        rotation = random_rotations(np.random.default_rng(100 + i), 1)[0]
+        return dataclasses.replace(shape, verts=shape.verts @ rotation.T)
+
+
+def test_with_estimated_frames_the_orientation_of_each_shape_changes_nothing(model):
+    """frame="estimate" turns every shape into the estimator's frame first (equivariant), so blobs each turned
+    at random give the errors of the upright blobs; in the dataset's frame they do not (the control)."""
+    upright = evaluate_model(model, TINY, Blobs(), fast(frame="estimate"), progress=False)["means"]
+    turned = evaluate_model(model, TINY, Turned(), fast(frame="estimate"), progress=False)["means"]
+    for who in ("identity", "model"):
+        assert turned[who]["C_De"] == pytest.approx(upright[who]["C_De"], rel=1e-4)
+    turned_given = evaluate_model(model, TINY, Turned(), fast(), progress=False)["means"]
+    upright_given = evaluate_model(model, TINY, Blobs(), fast(), progress=False)["means"]
+    assert turned_given["identity"]["C_De"] != pytest.approx(upright_given["identity"]["C_De"], rel=3e-3)
+    with pytest.raises(ValueError, match="frame must be"):
+        fast(frame="guess").validate()

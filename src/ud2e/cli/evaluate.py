@@ -31,6 +31,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    help="network: the network's deformation (the paper's route, as ud2e match --network-only); "
                         "both: also ud2e match's default route (anchored ZoomOut + refit) as method "
                         "default_route, about 2 s more a pair")
+    p.add_argument("--frame", choices=("given", "estimate"), default="given",
+                   help="given: shapes in the dataset's frame, as the published protocols align them; estimate: "
+                        "each shape turned into the network's frame by the frame estimator first, as ud2e match "
+                        "does by default")
     p.add_argument("-o", "--out", required=True,
                    help="output folder: metrics.json, metrics.md, pck.png (it must not exist or be empty)")
     p.add_argument("--overwrite", action="store_true",
@@ -58,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     options = EvaluationOptions(
         pairs=args.pairs, max_pairs=args.max_pairs, seed=args.seed, template_index=args.template_index,
         max_targets=args.max_targets, geodesic=args.geodesic, adapt_steps=args.adapt, adapt_lr=args.adapt_lr,
-        spectral_k=MatchOptions().spectral_k if args.route == "both" else 0,
+        spectral_k=MatchOptions().spectral_k if args.route == "both" else 0, frame=args.frame,
     )
     try:
         options.validate()

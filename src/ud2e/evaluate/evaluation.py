@@ -69,6 +69,9 @@ class EvaluationOptions:
         spectral_k: also evaluate `ud2e match`'s default route with K eigenfunctions (`ud2e.core.route.refine_route`:
             anchored ZoomOut, the deformation refitted to the map) as the method "default_route" (0: not
             evaluated); its geodesic error is that of its own map, not of the deformation's nearest vertices.
+        frame: "given": the shapes are taken in the dataset's frame (the published protocols' aligned shapes);
+            "estimate": each shape is first turned into the network's frame by the bundled frame estimator
+            (`ud2e.core.frame_estimator`), as `ud2e match` does by default (errors do not depend on the frame).
     """
 
     pairs: str = "all"
@@ -81,6 +84,7 @@ class EvaluationOptions:
     adapt_steps: int = 0
     adapt_lr: float = 1e-3
     spectral_k: int = 0
+    frame: str = "given"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad option."""
@@ -96,6 +100,8 @@ class EvaluationOptions:
             raise ValueError(f"pck_points must be >= 2, got {self.pck_points}")
         if self.spectral_k < 0 or 0 < self.spectral_k < 4:
             raise ValueError(f"spectral_k must be 0 (off) or >= 4, got {self.spectral_k}")
+        if self.frame not in ("given", "estimate"):
+            raise ValueError(f"frame must be given or estimate, got {self.frame!r}")
         if self.adapt_steps < 0 or not self.adapt_lr > 0:
             raise ValueError(f"adapt_steps must be >= 0 and adapt_lr > 0, got {self.adapt_steps}, {self.adapt_lr}")
 
@@ -155,22 +161,34 @@ def select_pairs(dataset: Any, kind: str, max_pairs: int | None, seed: int) -> l
 class _ShapeCache:
     """Prepared shapes by dataset index (least recently used dropped): each is decimated and prepared once."""
 
-    def __init__(self, dataset: Any, geometry: GeometryConfig, seed: int, capacity: int = 128):
+    def __init__(self, dataset: Any, geometry: GeometryConfig, seed: int, capacity: int = 128, *,
+                 frame: str = "given"):
         self.dataset, self.geometry, self.seed, self.capacity = dataset, geometry, seed, capacity
         self.scale = float(getattr(dataset, "scale_to_metres", 1.0) or 1.0)
         self._items: OrderedDict[int, dict] = OrderedDict()
+        self._estimator = None
+        if frame == "estimate":
+            from ud2e.core.frame_estimator import FrameEstimator
+
+            self._estimator = FrameEstimator.from_file()
+
 
     def get(self, i: int) -> dict:
         if i in self._items:
             self._items.move_to_end(i)
             return self._items[i]
         shape = self.dataset[i]
-        dec = shape.decimated
+        verts, dec = shape.verts * self.scale, shape.decimated
         if dec is not None and self.scale != 1.0:
             dec = type(dec)(verts=np.asarray(dec.verts) * self.scale, faces=dec.faces, vertex_map=dec.vertex_map)
+        if self._estimator is not None:  # errors are distances: the same in any frame
+            rotation = self._estimator.estimate(np.asarray(verts, dtype=np.float64), np.asarray(shape.faces)).rotation
+            verts = (np.asarray(verts, dtype=np.float64) @ rotation.T).astype(np.asarray(verts).dtype)
+            if dec is not None:
+                dec = dec._replace(verts=np.asarray(dec.verts) @ rotation.T)
         # the randomized Graclus of shape i depends on (seed, i) only, not on the order shapes are visited in
         gen = torch.Generator().manual_seed(int(self.seed) * 1_000_003 + int(i))
-        prepared = prepare_shape(shape.verts * self.scale, shape.faces, self.geometry,
+        prepared = prepare_shape(verts, shape.faces, self.geometry,
                                  network_prepare=UD2ENet.prepare, generator=gen, decimation=dec)
         item = {"shape": shape, "prepared": prepared, "anchors": None, "solver": None}
         self._items[i] = item
@@ -295,7 +313,7 @@ def evaluate_model(
     if max_targets is not None and max_targets < len(others):
         rng = np.random.default_rng([options.seed, 104729])
         others = sorted(int(j) for j in rng.choice(others, size=max_targets, replace=False))
-    cache = _ShapeCache(dataset, config.geometry, options.seed)
+    cache = _ShapeCache(dataset, config.geometry, options.seed, frame=options.frame)
     thresholds = np.linspace(0.0, PCK_MAX, options.pck_points)
     methods = methods_of(options.adapt_steps, options.spectral_k)
     pck_sums = {who: np.zeros_like(thresholds) for who in methods}
