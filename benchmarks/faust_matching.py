@@ -49,6 +49,7 @@ from scipy.spatial import cKDTree
 from ud2e.data.datasets import FaustRegistrations
 from ud2e.data.pairs import sample_pairs
 from ud2e.mesh.geodesic import normalized_pair_distances
+from ud2e.mesh.principal_axes import random_rotations
 
 FAUST = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust"
 ICP_ITERATIONS = 50
@@ -124,6 +125,18 @@ def _write_json(path: str, pairs: list, results: dict, args: argparse.Namespace)
     os.replace(tmp, path)
 
 
+def rotated_inputs(paths: tuple, shapes: tuple, rotate: str, seed: list[int]) -> tuple:
+    """The pair as ud2e reads it: the two files, or with `rotate` ("target", "both") the target (and the
+    source) as arrays in a random 3D orientation seeded by `seed` (the maps' indices are unchanged)."""
+    if rotate == "none":
+        return paths
+    src_rot, tgt_rot = random_rotations(np.random.default_rng(seed), 2)
+    (a, b) = shapes
+    target = (np.asarray(b.verts, dtype=np.float64) @ tgt_rot.T, b.faces)
+    source = (np.asarray(a.verts, dtype=np.float64) @ src_rot.T, a.faces) if rotate == "both" else paths[0]
+    return source, target
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=10)
@@ -141,6 +154,9 @@ def main() -> None:
     parser.add_argument("--skip-icp", action="store_true",
                         help="leave out the rows that start with a rigid ICP (about 20 s a pair)")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
+    parser.add_argument("--rotate", choices=("none", "target", "both"), default="none",
+                        help="ud2e rows: match the target (or both shapes) in a seeded random 3D orientation per pair")
+    parser.add_argument("--default-only", action="store_true", help="of the ud2e rows, only the default route")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -162,12 +178,14 @@ def main() -> None:
         if args.spectral > 0:
             variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
         if args.turns > 1:
-            variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns)
+            variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns, frame="given")
         if args.frame_estimate:
             variants["ud2e --frame estimate"] = MatchOptions(picture=False, frame="estimate")
         if args.adapt > 0:
             variants[f"ud2e --network-only --adapt {args.adapt}"] = MatchOptions(
                 picture=False, spectral_k=0, adapt_steps=args.adapt)
+        if args.default_only:
+            variants = {"ud2e (default route)": variants["ud2e (default route)"]}
     results: dict[str, list[tuple[float, float, float]]] = {}
     for i, j in pairs:
         a, b = data[i], data[j]
@@ -176,9 +194,10 @@ def main() -> None:
         truth = np.arange(len(a.verts))
         rows = np.random.default_rng([args.seed, i, j]).choice(len(truth), size=args.geodesic_rows, replace=False)
         predictions = baselines(src, tgt, with_nricp=not args.skip_nricp, with_icp=not args.skip_icp)
+        inputs = rotated_inputs((data.path(i), data.path(j)), (a, b), args.rotate, [args.seed, i, j])
         for name, options in (variants or {}).items():
             t0 = time.perf_counter()
-            result = matcher.match(data.path(i), data.path(j), options)
+            result = matcher.match(*inputs, options)
             predictions[name] = (result.correspondence, time.perf_counter() - t0)
         for name, (match, seconds) in predictions.items():
             euclid = 100 * np.linalg.norm(b.verts[match] - b.verts[truth], axis=1).mean()
@@ -188,6 +207,7 @@ def main() -> None:
             _write_json(args.json, pairs, results, args)
         print(f"pair {i:03d} -> {j:03d}: " + ", ".join(f"{k} {v[-1][0]:.1f} cm" for k, v in results.items()), flush=True)
     print(f"\nFAUST registrations, {len(pairs)} inter-subject pairs (seed {args.seed}), 6890 vertices each, "
+          f"rotated: {args.rotate}, "
           f"torch threads {args.threads}, OMP_NUM_THREADS {os.environ.get('OMP_NUM_THREADS', 'unset')}, "
           f"trimesh {trimesh.__version__}; every row timed in this run, load average {os.getloadavg()[0]:.2f} "
           "at its end\n")

@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from ud2e.data.datasets import FaustRemeshed
 from ud2e.data.pairs import sample_pairs
 from ud2e.mesh.geodesic import normalized_pair_distances
+from ud2e.mesh.principal_axes import random_rotations
 
 FAUST_R = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "faust_r"
 LIMB_SWAP = 20.0  # a pair above this error has swapped or lost a limb
@@ -60,6 +61,17 @@ def wks_zoomout(src: tuple, tgt: tuple) -> np.ndarray:
     return np.asarray(model.get_p2p(FM=refined), dtype=np.int64)
 
 
+def rotated_inputs(paths: tuple, shapes: tuple, rotate: str, seed: list[int]) -> tuple:
+    """The pair as ud2e reads it: the two files, or with `rotate` ("target", "both") the target (and the
+    source) as arrays in a random 3D orientation seeded by `seed` (the maps' indices are unchanged)."""
+    if rotate == "none":
+        return paths
+    src_rot, tgt_rot = random_rotations(np.random.default_rng(seed), 2)
+    (src_verts, src_faces, _), (tgt_verts, tgt_faces, _) = shapes
+    target = (tgt_verts @ tgt_rot.T, tgt_faces)
+    return ((src_verts @ src_rot.T, src_faces) if rotate == "both" else paths[0]), target
+
+
 def summary(errors: np.ndarray) -> str:
     return (f"{errors.mean():.2f} | {np.median(errors):.2f} | {errors.max():.2f} | "
             f"{int((errors > LIMB_SWAP).sum())}")
@@ -78,6 +90,9 @@ def main() -> None:
     parser.add_argument("--untrained", action="store_true",
                         help="add the default route seeded by an untrained network of the checkpoint's config")
     parser.add_argument("--json", default=None, help="write the per-pair results here")
+    parser.add_argument("--rotate", choices=("none", "target", "both"), default="none",
+                        help="ud2e rows: match the target (or both shapes) in a seeded random 3D orientation per pair")
+    parser.add_argument("--default-only", action="store_true", help="of the ud2e rows, only the default route")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if not FAUST_R.exists():
@@ -91,9 +106,11 @@ def main() -> None:
     if args.spectral > 0:
         variants[f"ud2e --spectral {args.spectral}"] = MatchOptions(picture=False, spectral_k=args.spectral)
     if args.turns > 1:
-        variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns)
+        variants[f"ud2e --turns {args.turns}"] = MatchOptions(picture=False, turns=args.turns, frame="given")
     if args.frame_estimate:
         variants["ud2e --frame estimate"] = MatchOptions(picture=False, frame="estimate")
+    if args.default_only:
+        variants = {"ud2e (default route)": variants["ud2e (default route)"]}
     matchers = dict.fromkeys(variants, matcher)
     if args.untrained:
         from ud2e.nn.model import UD2ENet
@@ -111,9 +128,10 @@ def main() -> None:
         clock = time.perf_counter()
         predictions = {"identity": (cKDTree(tgt[0]).query(src[0] - src[0].mean(0) + tgt[0].mean(0))[1],
                                     time.perf_counter() - clock)}
+        inputs = rotated_inputs((data.path(i), data.path(j)), (src, tgt), args.rotate, [args.seed, i, j])
         for name, options in variants.items():
             clock = time.perf_counter()
-            result = matchers[name].match(data.path(i), data.path(j), options)
+            result = matchers[name].match(*inputs, options)
             predictions[name] = (result.correspondence, time.perf_counter() - clock)
         if not args.skip_pyfm:
             clock = time.perf_counter()
@@ -127,7 +145,8 @@ def main() -> None:
         if args.json:
             Path(args.json).write_text(json.dumps({"args": vars(args), "pairs": per_pair}, indent=1))
         print(f"pair {i:03d} -> {j:03d}: " + ", ".join(f"{k} {v[-1][0]:.2f}" for k, v in results.items()), flush=True)
-    print(f"\nFAUST_r, {len(pairs)} seeded pairs among 000-079 (seed {args.seed}), torch threads {args.threads}, "
+    print(f"\nFAUST_r, {len(pairs)} seeded pairs among 000-079 (seed {args.seed}), rotated: {args.rotate}, "
+          f"torch threads {args.threads}, "
           f"OMP_NUM_THREADS {os.environ.get('OMP_NUM_THREADS', 'unset')}; every row timed in this run, load "
           f"average {os.getloadavg()[0]:.2f} at its end\n")
     header = f"| method | geodesic x100 mean | median | max | pairs above {LIMB_SWAP:.0f} | seconds per pair |"

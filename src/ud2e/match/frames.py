@@ -9,10 +9,11 @@ deformation has the lowest ARAP residual is kept (`best_try`). Judged so, a body
 loses: its deformation must turn the body inside out, which no field of near-rigid node motions does cheaply.
 Without a route to judge by (network only, a template), an estimate below FRAME_DOUBT keeps the given frame.
 
-Measured on held-out synthetic bodies (`ud2e synth --seed 1`, never trained on; docs/BENCHMARKS.md "Frame
-candidates"): below 0.9 lie 12.5% of 600 estimates in random rotations and all 21 that are more than 45 degrees
-off; on 48 pairs with the target turned by 0, 90, 180 and 270 degrees, the lowest ARAP residual picked a
-turn whose map was within 1 cm of the best turn's in 46 pairs, and preferred 0 to 180 degrees in 47.
+Measured on held-out synthetic bodies (`ud2e synth --seed 1`, never trained on; `benchmarks/frame_tries.py`,
+docs/BENCHMARKS.md): below 0.9 lie 12.5% of 600 estimates in random rotations and all 21 that are more than
+45 degrees off; on 48 pairs with the target turned by 0, 90, 180 and 270 degrees, the lowest ARAP residual
+picked a turn whose map was within 1 cm of the best turn's in all 48, and preferred 0 to 180 degrees in all
+48 (on 48 pairs of two other draws: 46 and 47).
 """
 
 from __future__ import annotations
