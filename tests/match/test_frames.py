@@ -62,3 +62,20 @@ def test_the_picture_stands_each_input_up_by_the_rotation_its_match_used():
     turned = yaw_rotation(123.0)
     assert np.allclose(_rotation({"target_rotation": turned.tolist(), "target_up_axis": "z"}, "target"), turned)
     assert np.allclose(_rotation({"source_up_axis": "y"}, "source"), np.eye(3))
+
+
+def test_a_close_rival_whose_map_differs_is_warned_about_and_one_that_agrees_is_not():
+    from ud2e.match.matcher import Matcher
+
+    target = np.random.default_rng(0).normal(size=(50, 3))
+    same, other = np.arange(50), np.roll(np.arange(50), 25)
+    labels = [("estimate", "estimate"), ("estimate", "alternative 1")]
+
+    def warnings(rival_map, rival):
+        return Matcher._frame_warnings([same, rival_map], [0.0116, 0.0120], 0, rival, labels, ("a", "b"), None,
+                                       None, target)
+
+    warned = warnings(other, 1)
+    assert len(warned) == 1 and "the frame of the pair is uncertain" in warned[0] and "1.03x" in warned[0]
+    assert warnings(same, 1) == []
+    assert warnings(other, None) == []

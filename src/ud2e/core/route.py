@@ -124,7 +124,7 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
 
 
 SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
-SPECTRAL_CONNECTED = 0.99  # the refinement needs one piece holding this share of the vertices (not a soup)
+SPECTRAL_CONNECTED = 0.5  # the refinement needs one piece holding this share of the decimated vertices (not a soup)
 SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
 
 

@@ -416,12 +416,14 @@ class Matcher:
         return deformed, stages, route, list(warnings), info
 
     @staticmethod
-    def _frame_warnings(tries: list[_Try], kept: int, rival: int | None, labels: list[tuple[str, str]],
-                        names: tuple[str, str], src_estimate, tgt_estimate) -> list[str]:
+    def _frame_warnings(maps: list[np.ndarray | None], residuals: list[float], kept: int, rival: int | None,
+                        labels: list[tuple[str, str]], names: tuple[str, str], src_estimate, tgt_estimate,
+                        target: np.ndarray) -> list[str]:
         """A frame estimate left unused without a route to judge by, and a kept try with a close rival whose
-        map differs (front and back may be swapped)."""
+        map differs (front and back may be swapped). `maps`: each try's route map (None without a route),
+        `residuals` their ARAP residuals, `target` the target's vertices as given."""
         warnings = []
-        if len(tries) == 1:
+        if len(maps) == 1:
             for role, name, estimate, label in (("source", names[0], src_estimate, labels[0][0]),
                                                 ("target", names[1], tgt_estimate, labels[0][1])):
                 if estimate is not None and label == "given":
@@ -429,18 +431,15 @@ class Matcher:
                                     f"{estimate.confidence:.2f} < {FRAME_DOUBT}), so its given frame (--up-axis) is "
                                     f"kept: on {FRAME_DOUBT_MEASURED}")
             return warnings
-        if rival is None:
+        if rival is None or maps[kept] is None or maps[rival] is None:
             return warnings
-        a, b = tries[kept], tries[rival]
-        if a.route is None or b.route is None:
-            return warnings
-        apart = np.linalg.norm(a.tgt.verts[a.route.correspondence] @ a.tgt_rot
-                               - b.tgt.verts[b.route.correspondence] @ b.tgt_rot, axis=1).mean()
-        size = float(np.linalg.norm(np.ptp(a.tgt.verts, axis=0)))
+        # where the two maps send each source vertex, on the target as given (the same vertices for both)
+        apart = np.linalg.norm(target[maps[kept]] - target[maps[rival]], axis=1).mean()
+        size = float(np.linalg.norm(np.ptp(target, axis=0)))
         if apart > MAPS_APART * size:
             warnings.append(
                 f"the frame of the pair is uncertain: the kept frames ({labels[kept][0]} for the source, "
-                f"{labels[kept][1]} for the target) fit only {b.residual / a.residual:.2f}x better than "
+                f"{labels[kept][1]} for the target) fit only {residuals[rival] / residuals[kept]:.2f}x better than "
                 f"({labels[rival][0]}, {labels[rival][1]}), whose map differs (front and back may be swapped); "
                 "look at match.png, or pass --frame given with --up-axis")
         return warnings
@@ -497,8 +496,9 @@ class Matcher:
         best = tries[kept]
         tgt_rot, src_verts, src, tgt = best.tgt_rot, best.src_verts, best.src, best.tgt
         deformed, stages, stage_scales, route = best.deformed, best.stages, best.stage_scales, best.route
-        warnings += best.warnings + self._frame_warnings(tries, kept, rival, labels, names, src_estimate,
-                                                          tgt_estimate)
+        maps = [None if t.route is None else t.route.correspondence for t in tries]
+        warnings += best.warnings + self._frame_warnings(maps, [t.residual for t in tries], kept, rival, labels,
+                                                          names, src_estimate, tgt_estimate, tgt_mesh.verts)
         report = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
                   "source_format": None if src_in.path is None else src_in.path.suffix.lower(), **best.report}
         frame_report = {"source_up_axis": options.source_up, "target_up_axis": options.target_up,

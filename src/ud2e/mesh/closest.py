@@ -39,5 +39,17 @@ def closest_points_on_mesh(
         chosen = cand[np.arange(len(query)), best]
         on_surface = closest.reshape(len(query), k, 3)[np.arange(len(query)), best]
         face_index[start : start + chunk] = chosen
-        bary[start : start + chunk] = trimesh.triangles.points_to_barycentric(triangles[chosen], on_surface)
+        bary[start : start + chunk] = _barycentric(triangles[chosen], on_surface)
     return face_index, bary
+
+
+def _barycentric(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates of points on their triangles; a degenerate (zero-area) triangle gives its
+    corner nearest to the point weight 1, instead of NaN and a NumPy warning."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bary = trimesh.triangles.points_to_barycentric(triangles, points)
+    bad = ~np.isfinite(bary).all(axis=1)
+    if bad.any():
+        corner = np.linalg.norm(triangles[bad] - points[bad, None], axis=2).argmin(axis=1)
+        bary[bad] = np.eye(3)[corner]
+    return bary

@@ -33,7 +33,9 @@ __all__ = ["ANCHOR_WEIGHT", "SpectralMap", "anchor_features", "anchor_scale", "f
 
 
 # Weight of the deformation's positions (on a unit-area surface) against the spectral embedding in every
-# nearest-row query of `refine_map_spectrally`; see its docstring for what was measured.
+# nearest-row query of `refine_map_spectrally`. Measured by `benchmarks/route_constants.py` on 20 held-out
+# synthetic pairs (docs/BENCHMARKS.md "The default route's constants"): mean map error 3.51 cm at 4 with K 70,
+# 4.02 at 2, 3.52 at 8 (one pair above 10 cm); at K 40 and K 100 the best weight is 4 too (3.81, 3.42).
 ANCHOR_WEIGHT = 4.0
 
 
