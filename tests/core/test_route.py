@@ -70,6 +70,23 @@ def test_a_triangle_soup_keeps_the_network_map_with_a_warning(body):
     assert route.report == {} and route.target_to_source is None
 
 
+def test_a_body_with_a_small_extra_piece_keeps_the_spectral_route():
+    """A ball beside the body (an extra object in a scan) holds 7% of the vertices: the route still refines on
+    the body's own basis (`mesh.spectral` reads the ball from its nearest body vertex) and maps a copy of the body
+    onto itself, instead of falling back to the network's map."""
+    import trimesh
+
+    verts, faces, _ = bumpy_body(3)
+    ball = trimesh.creation.icosphere(subdivisions=1, radius=0.05)
+    extra = np.asarray(ball.vertices) + verts.min(axis=0) - 0.2
+    with_ball = _prepared(np.concatenate([verts, extra]),
+                          np.concatenate([faces, np.asarray(ball.faces) + len(verts)]))
+    source = _prepared(verts, faces)
+    route = refine_route(source, with_ball, source.verts + 1e-3, None, SMALL)
+    assert route.warnings == [] and "spectral" in route.report
+    assert np.mean(route.correspondence == np.arange(len(verts))) > 0.9
+
+
 def _noisy_renumbered_errors() -> tuple[float, float]:
     """A body onto a renumbered copy, deformed by the identity plus noise of one edge length: the error (in
     edge lengths) of the deformation's own nearest-vertex map and of the route's map."""
