@@ -308,7 +308,15 @@ def _four_pairs(data, tmp_path):
     return pairs
 
 
-def test_batch_in_two_processes_writes_what_one_process_writes(data, tmp_path, capsys):
+@pytest.mark.parametrize("start", ["fork", "spawn"])
+def test_batch_in_two_processes_writes_what_one_process_writes(data, tmp_path, capsys, monkeypatch, start):
+    """Forked workers (Linux, CPU: they inherit the loaded matcher) and spawned ones (elsewhere) alike."""
+    import ud2e.cli.match_batch
+
+    if start == "spawn":
+        monkeypatch.setattr(ud2e.cli.match_batch, "_can_fork", lambda device: False)
+    else:
+        assert ud2e.cli.match_batch._can_fork("cpu")  # the tests run on Linux
     root, _, _ = data
     pairs = _four_pairs(data, tmp_path)
     serial, parallel = tmp_path / "serial", tmp_path / "parallel"

@@ -180,9 +180,8 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as err:
             raise UsageError(str(err)) from None
         jobs = plan_batch(out, read_pairs(args.pairs), options, checkpoint, overwrite=args.overwrite, shard=shard)
-        matcher = None
-        if args.workers == 1:
-            matcher = Matcher.from_checkpoint(checkpoint, device=device, progress=not args.quiet)
+        # loaded here for one worker, and for forked workers too (they inherit it; spawned ones load their own)
+        matcher = Matcher.from_checkpoint(checkpoint, device=device, progress=not args.quiet and args.workers == 1)
         import torch
 
         threads = max(1, (args.threads or torch.get_num_threads()) // args.workers)

@@ -207,6 +207,27 @@ def _init_worker(checkpoint: str, device: str, threads: int, started) -> None:
     _WORKER.update(matcher=Matcher.from_checkpoint(checkpoint, device=device), started=started)
 
 
+def _init_forked_worker(threads: int, started) -> None:
+    """A worker forked from the main process: it inherits the imported modules and the loaded matcher (in
+    `_WORKER`), so it starts at once; its BLAS, OpenMP and torch threads are set to its share."""
+    import signal
+
+    import threadpoolctl
+    import torch
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    threadpoolctl.threadpool_limits(limits=threads)
+    torch.set_num_threads(threads)
+    _WORKER["started"] = started
+
+
+def _can_fork(device: str) -> bool:
+    """Fork where it is safe and cheap: Linux, on the CPU (CUDA does not survive a fork)."""
+    import multiprocessing
+
+    return sys.platform.startswith("linux") and device == "cpu" and "fork" in multiprocessing.get_all_start_methods()
+
+
 def _worker_match(task: tuple) -> tuple[int, dict]:
     number, job, options, overwrite, save_options = task
     _WORKER["started"].put(number)
@@ -224,13 +245,18 @@ def _outcomes(matcher, todo: list[tuple[int, PairJob]], options, *, overwrite: b
         return
     import multiprocessing
 
-    context = multiprocessing.get_context("spawn")
+    forked = matcher is not None and _can_fork(device)
+    context = multiprocessing.get_context("fork" if forked else "spawn")
     started = context.Queue()
     running: set[int] = set()
     finished: set[int] = set()
-    with _blas_threads(threads):  # spawned workers read these when NumPy's and SciPy's BLAS start
-        pool = context.Pool(min(workers, len(todo)), initializer=_init_worker,
-                            initargs=(str(checkpoint), device, threads, started))
+    if forked:  # the workers inherit this process's matcher: no imports, no checkpoint read per worker
+        _WORKER["matcher"] = matcher
+        pool = context.Pool(min(workers, len(todo)), initializer=_init_forked_worker, initargs=(threads, started))
+    else:
+        with _blas_threads(threads):  # spawned workers read these when NumPy's and SciPy's BLAS start
+            pool = context.Pool(min(workers, len(todo)), initializer=_init_worker,
+                                initargs=(str(checkpoint), device, threads, started))
     try:
         tasks = [(number, job, options, overwrite, save_options) for number, job in todo]
         for number, outcome in pool.imap_unordered(_worker_match, tasks):
@@ -252,8 +278,9 @@ def run_batch(matcher, jobs: list[PairJob], out: Path, options, *, overwrite: bo
               threads: int = 1, index: str = INDEX_NAME) -> int:
     """Match every pair still to do, keeping OUT's index current; returns the exit code (0 or 2).
 
-    With `workers` > 1 the pairs run in that many processes, each with its own `Matcher.from_checkpoint
-    (checkpoint)` on `device` and `threads` torch threads (`matcher` is then not used).
+    With `workers` > 1 the pairs run in that many processes with `threads` threads each: on Linux and the CPU
+    forked from this one, each inheriting `matcher`; elsewhere spawned, each with its own
+    `Matcher.from_checkpoint(checkpoint)` on `device`.
     """
     from ud2e.outputs import STAGING_PREFIX
 
