@@ -2,7 +2,7 @@
 
 The constants: the anchor weight (`ud2e.mesh.zoomout.ANCHOR_WEIGHT`, at the default K and at two other K, since
 the spectral rows grow with K while the anchor's do not), the refit's robust scale (`ud2e.deform.fit.
-ROBUST_SCALE`), its iterations and its smoothness (`fit_to_goals`' defaults, as the route calls it). Every
+ROBUST_SCALE`), its iterations (`ud2e.core.route.FIT_ITERATIONS`) and its smoothness (`fit_to_goals`' default). Every
 variant matches the same seeded pairs of synthetic test bodies (never trained on) with the bundled model; the
 table gives the mean and median map error (cm: the distance between the target vertex the map gives each
 ground-truth row and the true one) and the pairs above 10 cm, the default's row first.
@@ -61,9 +61,10 @@ def variants(k: int) -> dict:
     for scale in (1.5, 6.0):
         out[f"robust scale {scale:g}"] = (MatchOptions(picture=False),
                                           functools.partial(patched, ud2e.deform.fit, "ROBUST_SCALE", scale))
-    for iterations in (5, 20):
-        out[f"fit iterations {iterations}"] = (MatchOptions(picture=False),
-                                               functools.partial(fit_defaults, iterations=iterations))
+    for iterations in (10, 20):
+        out[f"fit iterations {iterations}"] = (
+            MatchOptions(picture=False),
+            functools.partial(patched, ud2e.core.route, "FIT_ITERATIONS", iterations))
     for smoothness in (0.3, 3.0):
         out[f"fit smoothness {smoothness:g}"] = (MatchOptions(picture=False),
                                                  functools.partial(fit_defaults, smoothness=smoothness))

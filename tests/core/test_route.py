@@ -120,3 +120,24 @@ def test_with_a_noise_basis_the_route_does_not_recover_the_map(monkeypatch):
         len(verts)).normal(size=real(verts, faces, k, coarse).shape))
     _, routed = _noisy_renumbered_errors()
     assert routed > 0.3, routed
+
+
+def test_a_dense_source_is_scored_on_its_decimation():
+    """Above SPECTRAL_FULL_RESOLUTION vertices the orientation score reads the decimated source: a right map
+    with the small-scale noise of any real map (each vertex sent to a random vertex within 2.5 edges) folds many of
+    a dense mesh's tiny triangles but none of the decimation's."""
+    from ud2e.core.route import SPECTRAL_FULL_RESOLUTION, _score_orientation
+    from ud2e.mesh.map_orientation import orientation_score
+    from scipy.spatial import cKDTree
+
+    verts, faces, _ = bumpy_body(6)  # 40,962 vertices
+    assert len(verts) > SPECTRAL_FULL_RESOLUTION
+    dense = _prepared(verts, faces)
+    rng = np.random.default_rng(0)
+    edge = np.linalg.norm(verts[faces[:, 0]] - verts[faces[:, 1]], axis=1).mean()
+    near = cKDTree(verts).query_ball_point(verts, r=2.5 * edge)  # a few edges: far below the decimation's
+    noisy = np.array([rng.choice(n) for n in near], dtype=np.int64)
+    info = {}
+    _score_orientation(info, dense, dense, noisy, noisy)
+    assert info["orientation_score"] > 0.9
+    assert orientation_score(verts, faces, verts, faces, noisy) < 0.5  # read at full resolution: the control

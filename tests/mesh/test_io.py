@@ -315,3 +315,24 @@ def test_faust_registration_loads_with_its_topology():
     assert mesh.verts.shape == (6890, 3)
     assert mesh.faces.shape == (13776, 3)
     assert np.isfinite(mesh.verts).all()
+
+
+def test_binary_ply_and_off_of_triangles_load_without_trimesh_as_trimesh_loads_them(tmp_path):
+    """The fast readers (`_read_simple_ply`, `_read_simple_off`) give trimesh's arrays exactly, and files they
+    do not take (polygons) still load, through trimesh."""
+    import trimesh
+
+    from ud2e.mesh import io
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    for name in ("s.ply", "s.off"):
+        io.save_mesh(tmp_path / name, verts, faces)
+        fast = io._FAST_READERS[name[-4:]](tmp_path / name)
+        assert fast is not None
+        slow = io._read_with_trimesh(tmp_path / name)
+        np.testing.assert_array_equal(fast[0], slow[0])
+        np.testing.assert_array_equal(fast[1], slow[1])
+    (tmp_path / "quad.off").write_text("OFF\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    assert io._read_simple_off(tmp_path / "quad.off") is None
+    assert load_mesh(tmp_path / "quad.off").faces.tolist() == [[0, 1, 2], [2, 3, 0]]  # trimesh's triangles

@@ -126,6 +126,9 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
 SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
 SPECTRAL_CONNECTED = 0.5  # the refinement needs one piece holding this share of the decimated vertices (not a soup)
 SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
+# The refit starts from the network's transforms, near the goals: 5 alternations fit as well as 10 or 20 (3.52,
+# 3.51, 3.51 cm on 20 held-out synthetic pairs, benchmarks/route_constants.py) in half the time (0.15 s a pair)
+FIT_ITERATIONS = 5
 
 
 def refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, settings: SpectralSettings, *,
@@ -177,9 +180,13 @@ def _score_orientation(info: dict, src: PreparedShape, tgt: PreparedShape, final
     """Put the orientation scores of the final and of the network's map into the spectral report `info`."""
     info["orientation_score"] = info["network_orientation_score"] = None
     if len(tgt.faces):
-        info["orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces, final_map)
-        info["network_orientation_score"] = orientation_score(src.verts, src.faces, tgt.verts, tgt.faces,
-                                                              network_map)
+        verts, faces, rows = src.verts, src.faces, slice(None)
+        if len(src.verts) > SPECTRAL_FULL_RESOLUTION:
+            # a dense source's tiny triangles fold under any map's small-scale noise: score the decimated
+            # source's triangles, each vertex mapped as its representative full vertex is
+            verts, faces, rows = src.decimation.verts, src.decimation.faces, representative_rows(src)
+        info["orientation_score"] = orientation_score(verts, faces, tgt.verts, tgt.faces, final_map[rows])
+        info["network_orientation_score"] = orientation_score(verts, faces, tgt.verts, tgt.faces, network_map[rows])
     info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
                                 "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
 
@@ -199,7 +206,7 @@ def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransfor
     # moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
     goals = tgt.verts[at_rows] + (src.decimation.verts - src.verts[rows]) - tgt.center
     fitted = fit_to_goals(p.verts.numpy(), p.nodes.numpy(), p.anchors, p.graph_edge_index.numpy(), transforms,
-                          goals)
+                          goals, iterations=FIT_ITERATIONS)
     with torch.no_grad():
         refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
     info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale}

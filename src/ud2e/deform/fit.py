@@ -30,9 +30,9 @@ from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 
 __all__ = ["FitResult", "fit_to_goals"]
 
-# sigma of the robust weights (module docstring), in medians of the residual. Measured with the
-# refit's iterations (10) and smoothness (1) by `benchmarks/route_constants.py` on 20 held-out synthetic pairs:
-# 1.5, 3 and 6 (and 5 or 20 iterations, smoothness 0.3 or 3) all give 3.51-3.52 cm, so none is sensitive.
+# sigma of the robust weights (module docstring), in medians of the residual. Measured with 10 iterations and
+# smoothness 1 by `benchmarks/route_constants.py` on 20 held-out synthetic pairs: 1.5, 3 and 6 (and 5 or 20
+# iterations, smoothness 0.3 or 3) all give 3.51-3.52 cm, so none is sensitive.
 ROBUST_SCALE = 3.0
 
 

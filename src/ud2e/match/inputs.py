@@ -10,6 +10,7 @@ Shapes: verts (V, 3), faces (F, 3) or None / (0, 3) for a point cloud.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Union
@@ -43,11 +44,10 @@ class LoadedInput:
 
 
 def _arrays(value: Any, role: str) -> tuple[np.ndarray, np.ndarray | None, str]:
-    import trimesh
-
-    if isinstance(value, trimesh.Trimesh):
+    trimesh = sys.modules.get("trimesh")  # a trimesh object means trimesh is imported: no import needed here
+    if trimesh is not None and isinstance(value, trimesh.Trimesh):
         return np.asarray(value.vertices), np.asarray(value.faces), f"Trimesh ({len(value.vertices)} vertices)"
-    if isinstance(value, trimesh.PointCloud):
+    if trimesh is not None and isinstance(value, trimesh.PointCloud):
         return np.asarray(value.vertices), None, f"PointCloud ({len(value.vertices)} vertices)"
     if isinstance(value, tuple) and len(value) == 2:
         verts, faces = value

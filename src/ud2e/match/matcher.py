@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import trimesh
 from scipy.spatial import cKDTree
 
 from ud2e.config import RunConfig
@@ -277,6 +276,8 @@ class Matcher:
             clock = time.perf_counter()
             loaded = load_input(path, "template", allow_point_cloud=False)
             mesh, warnings = loaded.mesh, list(loaded.warnings)
+            import trimesh  # only here: the default route never imports it
+
             if not trimesh.Trimesh(mesh.verts, mesh.faces, process=False).is_watertight:
                 warnings.append(f"template {path}: not watertight (the paper uses a watertight template)")
             timings["load"] += time.perf_counter() - clock

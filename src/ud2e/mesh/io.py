@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import BinaryIO, Literal, get_args
 
 import numpy as np
-import trimesh
 from jaxtyping import Float, Int
 
 from ud2e.mesh.weld import is_triangle_soup, merge_duplicate_vertices
@@ -124,8 +123,10 @@ def _load_file(path: Path) -> Mesh:
         reason = "it is a directory" if path.is_dir() else "no such file"
         raise ValueError(f"cannot read mesh {path}: {reason}")
     try:
-        if path.suffix.lower() == ".obj":
-            verts, faces = _read_obj(path)
+        suffix = path.suffix.lower()
+        fast = _read_obj(path) if suffix == ".obj" else _FAST_READERS.get(suffix, lambda _: None)(path)
+        if fast is not None:
+            verts, faces = fast
         else:
             verts, faces = _read_with_trimesh(path)
             declared = _declared_vertex_count(path)
@@ -180,7 +181,89 @@ def save_mesh(
 # ----------------------------------------------------------------------------------------------- reading
 
 
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+def _read_simple_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """A binary PLY of vertices (x, y, z first) and triangles (one index list) read with NumPy alone, or None
+    for anything else (ASCII, other elements or face properties, polygons), which trimesh then reads: the
+    common files load without importing trimesh (about 0.4 s of a command's start-up)."""
+    with open(path, "rb") as handle:
+        head = handle.read(1 << 16)
+        end = head.find(b"end_header\n")
+        if not head.startswith(b"ply") or end < 0:
+            return None
+        lines = head[:end].decode("ascii", errors="replace").splitlines()
+        formats = [line.split() for line in lines if line.startswith("format")]
+        if len(formats) != 1 or formats[0][1] not in ("binary_little_endian", "binary_big_endian"):
+            return None
+        order = "<" if formats[0][1] == "binary_little_endian" else ">"
+        elements: list[tuple[str, int, list[list[str]]]] = []
+        for line in lines:
+            words = line.split()
+            if words[:1] == ["element"] and len(words) == 3:
+                elements.append((words[1], int(words[2]), []))
+            elif words[:1] == ["property"] and elements:
+                elements[-1][2].append(words[1:])
+        if [e[0] for e in elements] not in (["vertex"], ["vertex", "face"]):
+            return None
+        (_, num_verts, vertex_props), *face = elements
+        if not vertex_props or any(len(p) != 2 or p[0] not in _PLY_TYPES for p in vertex_props):
+            return None
+        if [p[1] for p in vertex_props[:3]] != ["x", "y", "z"]:
+            return None
+        vertex_dtype = np.dtype([(name, order + _PLY_TYPES[kind]) for kind, name in vertex_props])
+        handle.seek(end + len(b"end_header\n"))
+        vertex_data = np.fromfile(handle, dtype=vertex_dtype, count=num_verts)
+        if len(vertex_data) != num_verts:
+            return None
+        verts = np.stack([vertex_data[axis].astype(np.float64) for axis in ("x", "y", "z")], axis=1)
+        if not face or face[0][1] == 0:
+            return (verts, np.zeros((0, 3), dtype=np.int64)) if not face or not face[0][2] else None
+        _, num_faces, face_props = face[0]
+        if len(face_props) != 1 or face_props[0][:1] != ["list"] or face_props[0][3] not in ("vertex_indices",
+                                                                                            "vertex_index"):
+            return None
+        count_type, index_type = face_props[0][1], face_props[0][2]
+        if count_type not in _PLY_TYPES or index_type not in _PLY_TYPES:
+            return None
+        face_dtype = np.dtype([("count", order + _PLY_TYPES[count_type]), ("index", order + _PLY_TYPES[index_type], 3)])
+        face_data = np.fromfile(handle, dtype=face_dtype, count=num_faces)
+        if len(face_data) != num_faces or not (face_data["count"] == 3).all() or handle.read(1):
+            return None  # polygons, or bytes left over: not the simple layout
+        return verts, face_data["index"].astype(np.int64)
+
+
+def _read_simple_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """An OFF file of triangles without comments or colours read with NumPy alone, or None (trimesh reads it)."""
+    text = path.read_bytes().decode("ascii", errors="replace")
+    if "#" in text:
+        return None
+    words = text.split()
+    if not words or words[0] != "OFF" or len(words) < 4:
+        return None
+    try:
+        num_verts, num_faces = int(words[1]), int(words[2])
+        numbers = np.array(words[4:], dtype=np.float64)
+    except ValueError:
+        return None
+    if len(numbers) != 3 * num_verts + 4 * num_faces:
+        return None
+    verts = numbers[: 3 * num_verts].reshape(-1, 3)
+    faces = numbers[3 * num_verts:].reshape(-1, 4)
+    if not (faces[:, 0] == 3).all():
+        return None
+    return verts, faces[:, 1:].astype(np.int64)
+
+
+_FAST_READERS = {".ply": _read_simple_ply, ".off": _read_simple_off}
+
+
 def _read_with_trimesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
     # fix_texture=False and skip_materials=True stop the PLY reader from splitting vertices at texture seams.
     loaded = trimesh.load(path, process=False, maintain_order=True, fix_texture=False, skip_materials=True)
     geometries = loaded.dump() if isinstance(loaded, trimesh.Scene) else [loaded]

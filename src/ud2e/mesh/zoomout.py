@@ -21,7 +21,6 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-import trimesh
 from jaxtyping import Float, Int
 from scipy.spatial import cKDTree
 
@@ -242,7 +241,9 @@ def anchor_scale(anchor: Float[np.ndarray, "V 3"], source_faces: Int[np.ndarray,
     anchor = np.asarray(anchor, dtype=np.float64)
     if anchor.ndim != 2 or anchor.shape[1] != 3 or len(anchor) == 0:
         raise ValueError(f"the anchor must be (V, 3), got {anchor.shape}")
-    return float(weight / np.sqrt(trimesh.Trimesh(anchor, source_faces, process=False).area))
+    corners = np.asarray(anchor, dtype=np.float64)[np.asarray(source_faces)]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+    return float(weight / np.sqrt(area))
 
 
 def read_map(phi_source: Float[np.ndarray, "V k"], phi_target: Float[np.ndarray, "W k"], fmap: Float[np.ndarray, "k k"],
