@@ -68,3 +68,23 @@ def test_an_estimator_with_normals_reads_meshes_and_point_clouds(tmp_path):
     for faces in (None, np.array([[0, 1, 2], [2, 3, 4], [4, 5, 6]])):
         rotation = estimator.estimate(verts, faces).rotation
         assert np.allclose(rotation @ rotation.T, np.eye(3), atol=1e-6)
+
+
+def test_an_extra_object_beside_the_body_does_not_move_the_estimate():
+    """A ball beside the body (a scan's stray object) would move the principal axes: only the largest piece
+    is read, so the estimate is the body's own."""
+    import importlib.resources
+    from pathlib import Path
+
+    import trimesh
+
+    from ud2e.core.frame_estimator import FrameEstimator
+    from ud2e.mesh.io import load_mesh
+
+    body = load_mesh(Path(str(importlib.resources.files("ud2e") / "assets")) / "demo_source.ply")
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    verts = np.concatenate([body.verts, np.asarray(ball.vertices) + body.verts.min(axis=0) - 0.3])
+    faces = np.concatenate([body.faces, np.asarray(ball.faces) + len(body.verts)])
+    estimator = FrameEstimator.from_file()
+    alone, beside = estimator.estimate(body.verts, body.faces), estimator.estimate(verts, faces)
+    np.testing.assert_allclose(beside.rotation, alone.rotation, atol=1e-9)

@@ -25,6 +25,7 @@ import contextlib
 import os
 import shlex
 import sys
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -298,6 +299,7 @@ def run_batch(matcher, jobs: list[PairJob], out: Path, options, *, overwrite: bo
         else:
             todo.append((number, job))
     interrupted: list[int] = []
+    started_at = time.time() - 1.0  # file times are at least this late for what this run writes
     try:
         for number, outcome in _outcomes(matcher, todo, options, overwrite=overwrite, save_options=save_options,
                                          workers=workers, checkpoint=checkpoint, device=device, threads=threads,
@@ -318,7 +320,10 @@ def run_batch(matcher, jobs: list[PairJob], out: Path, options, *, overwrite: bo
 
         for number in interrupted:
             job = jobs[number]
-            job.status = "interrupted"
+            # a worker may have finished the pair (its folder renamed into place) as the main process stopped
+            report = job.folder / "report.json"
+            finished = report.is_file() and report.stat().st_mtime >= started_at
+            job.status = "matched" if finished else "interrupted"
             # what a stopped worker was writing for this pair: ud2e's own staging folders, never finished
             for stray in (*out.glob(f"{STAGING_PREFIX}{job.folder.name}-*"), *job.folder.glob(f"{STAGING_PREFIX}*")):
                 shutil.rmtree(stray, ignore_errors=True)

@@ -7,6 +7,9 @@ MERGE_DEGREES of one another are merged, their probabilities summed. The confide
 probability of the chosen rotation. Learned without labels: the synthetic bodies are canonical by
 construction, so any rotation applied to them is known (`ud2e.train.frame_training`).
 
+Only the largest connected piece of a mesh is read when it holds at least half its vertices (an extra object
+or debris beside a body would move the principal axes).
+
 A known up axis (`up`, a unit vector of the input's frame that must become +Y) constrains the estimate: only
 candidates within 45 degrees of it compete, and the winner keeps only its turn about the vertical.
 
@@ -23,6 +26,7 @@ import numpy as np
 import torch
 from jaxtyping import Float, Int
 
+from ud2e.mesh.checks import component_labels
 from ud2e.mesh.principal_axes import AXIS_ROTATIONS, principal_frame, rotation_angle
 from ud2e.mesh.scan_points import point_features, rotate_features, surface_points
 from ud2e.nn.frame_net import FrameNetConfig, FrameNets
@@ -104,7 +108,8 @@ class FrameEstimator:
             up: a direction of the input's frame known to be up, or None.
         """
         faces = np.zeros((0, 3), dtype=np.int64) if faces is None else np.asarray(faces)
-        points, normals = surface_points(verts, faces, self.points, np.random.default_rng(self.seed))
+        points, normals = surface_points(verts, _body_faces(faces, len(verts)), self.points,
+                                         np.random.default_rng(self.seed))
         center, axes = principal_frame(points)
         features = point_features(points - center, normals, self.nets.config.normals)
         logits = self.nets.classify(_tensor(rotate_features(features, axes))[None])[0]
@@ -127,6 +132,20 @@ class FrameEstimator:
             turns = self.nets.correct(batch).numpy().astype(np.float64)
             rotations = turns @ rotations
         return rotations
+
+
+def _body_faces(faces: np.ndarray, num_verts: int) -> np.ndarray:
+    """The faces of the largest edge-connected piece when it holds at least half the vertices the faces use
+    (a body with debris or an extra object beside it: those would move the principal axes); else all."""
+    if len(faces) == 0:
+        return faces
+    labels, used = component_labels(faces.astype(np.int64), num_verts)
+    counts = np.bincount(labels)
+    if len(counts) == 1 or counts.max() < 0.5 * len(used):
+        return faces
+    keep = np.zeros(num_verts, dtype=bool)
+    keep[used[labels == counts.argmax()]] = True
+    return faces[keep[faces[:, 0]]]
 
 
 def _tensor(array: np.ndarray) -> torch.Tensor:
