@@ -118,3 +118,13 @@ def test_loose_pieces_take_no_eigenpair_and_read_the_main_piece(sphere):
     assert np.all(scene.mass[n:] == 0.0) and scene.mass.sum() == pytest.approx(1.0, rel=1e-5)
     nearest = np.argmin(np.linalg.norm(verts[None] - scene_v[1][:, None], axis=2), axis=1)
     np.testing.assert_array_equal(scene.evecs[n:n + len(scene_v[1])], scene.evecs[nearest])
+
+
+def test_farthest_point_samples_agree_with_a_naive_search():
+    """Each sample is the point farthest from all samples before it (a naive O(S^2 V) reference)."""
+    points = np.random.default_rng(4).normal(size=(400, 3))
+    chosen = [7]
+    for _ in range(39):
+        gaps = np.min(np.linalg.norm(points[:, None] - points[chosen][None], axis=2), axis=1)
+        chosen.append(int(np.argmax(gaps)))
+    assert farthest_point_samples(points, 40, start=7).tolist() == chosen

@@ -32,12 +32,19 @@ def farthest_point_samples(verts: Float[np.ndarray, "V 3"], count: int, start: i
     chosen = np.empty(count, dtype=np.int64)
     chosen[0] = start
     nearest = np.square(verts - verts[start]).sum(axis=1)
-    offset, distance = np.empty_like(verts), np.empty_like(nearest)  # in-place: 3x faster than fresh arrays
+    # One contiguous array per coordinate and in-place operations: the same sums in the same order as the
+    # (V, 3) form (so the same samples), about 10x faster than reducing its short rows
+    x, y, z = (np.ascontiguousarray(verts[:, k]) for k in range(3))
+    distance, square = np.empty_like(x), np.empty_like(x)
     for i in range(1, count):
-        chosen[i] = int(np.argmax(nearest))
-        np.subtract(verts, verts[chosen[i]], out=offset)
-        np.multiply(offset, offset, out=offset)
-        np.sum(offset, axis=1, out=distance)
+        c = int(np.argmax(nearest))
+        chosen[i] = c
+        np.subtract(x, x[c], out=distance)
+        np.multiply(distance, distance, out=distance)
+        for axis in (y, z):
+            np.subtract(axis, axis[c], out=square)
+            np.multiply(square, square, out=square)
+            np.add(distance, square, out=distance)
         np.minimum(nearest, distance, out=nearest)
     return chosen
 
