@@ -37,7 +37,6 @@ class NetworkFrame:
 
     def __init__(self, mode: str, command: str, *, quiet: bool = False):
         self.mode, self.command, self.quiet = mode, command, quiet
-        self._estimator = None
 
     def rotation(self, verts, faces, name: str):
         """The rotation that turns this mesh into the network's frame (the identity for --frame given)."""
@@ -47,11 +46,9 @@ class NetworkFrame:
             return np.eye(3)
         from ud2e.match.frames import FRAME_DOUBT
 
-        if self._estimator is None:
-            from ud2e.core.frame_estimator import FrameEstimator
+        from ud2e.core.frame_estimator import bundled_frame_estimator
 
-            self._estimator = FrameEstimator.from_file()
-        estimate = self._estimator.estimate(verts, faces)
+        estimate = bundled_frame_estimator().estimate(verts, faces)
         if estimate.confidence < FRAME_DOUBT:
             print_warnings(self.command, [f"{name}: its estimated frame is uncertain (confidence "
                                           f"{estimate.confidence:.2f} < {FRAME_DOUBT}); it is used as it is (--frame "

@@ -18,6 +18,7 @@ Shapes: verts (V, 3), faces (F, 3) -> rotation (3, 3), applied to centred points
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,12 +27,13 @@ import numpy as np
 import torch
 from jaxtyping import Float, Int
 
-from ud2e.mesh.checks import component_labels
+from ud2e.mesh.checks import largest_component
 from ud2e.mesh.principal_axes import AXIS_ROTATIONS, principal_frame, rotation_angle
 from ud2e.mesh.scan_points import point_features, rotate_features, surface_points
 from ud2e.nn.frame_net import FrameNetConfig, FrameNets
 
-__all__ = ["FRAME_FORMAT", "FrameEstimate", "FrameEstimator", "bundled_frame_estimator_path", "frame_payload"]
+__all__ = ["FRAME_FORMAT", "FrameEstimate", "FrameEstimator", "bundled_frame_estimator", "bundled_frame_estimator_path",
+           "frame_payload"]
 
 FRAME_FORMAT = "ud2e-frame-v1"
 POINTS = 512  # points read per input, unless the file names its training size
@@ -62,6 +64,12 @@ class FrameEstimate:
                 "facing_in_input": np.round(self.rotation[2], 4).tolist(),
                 "alternatives": [{"rotation": np.round(r, 6).tolist(), "confidence": round(c, 4)}
                                  for r, c in self.alternatives]}
+
+
+@functools.lru_cache(maxsize=1)
+def bundled_frame_estimator() -> FrameEstimator:
+    """The bundled estimator, loaded once per process (the matcher, the apps and `ud2e evaluate` share it)."""
+    return FrameEstimator.from_file()
 
 
 def bundled_frame_estimator_path() -> Path:
@@ -139,12 +147,11 @@ def _body_faces(faces: np.ndarray, num_verts: int) -> np.ndarray:
     (a body with debris or an extra object beside it: those would move the principal axes); else all."""
     if len(faces) == 0:
         return faces
-    labels, used = component_labels(faces.astype(np.int64), num_verts)
-    counts = np.bincount(labels)
-    if len(counts) == 1 or counts.max() < 0.5 * len(used):
+    main, used = largest_component(faces.astype(np.int64), num_verts)
+    if len(main) == used or len(main) < 0.5 * used:
         return faces
     keep = np.zeros(num_verts, dtype=bool)
-    keep[used[labels == counts.argmax()]] = True
+    keep[main] = True
     return faces[keep[faces[:, 0]]]
 
 

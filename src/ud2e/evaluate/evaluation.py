@@ -168,10 +168,9 @@ class _ShapeCache:
         self._items: OrderedDict[int, dict] = OrderedDict()
         self._estimator = None
         if frame == "estimate":
-            from ud2e.core.frame_estimator import FrameEstimator
+            from ud2e.core.frame_estimator import bundled_frame_estimator
 
-            self._estimator = FrameEstimator.from_file()
-
+            self._estimator = bundled_frame_estimator()
 
     def get(self, i: int) -> dict:
         if i in self._items:

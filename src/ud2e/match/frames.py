@@ -42,9 +42,6 @@ class FrameCandidate:
     rotation: np.ndarray
     confidence: float | None
 
-    def to_report(self) -> dict:
-        return {"label": self.label, "confidence": None if self.confidence is None else round(self.confidence, 4)}
-
 
 def frame_candidates(estimate, given: np.ndarray, *, judged: bool) -> list[FrameCandidate]:
     """The frames to try for one input, most trusted first.

@@ -298,9 +298,9 @@ class Matcher:
         if mode == "given":
             return [FrameCandidate("given", given, None)], None
         if self._frame_estimator is None:
-            from ud2e.core.frame_estimator import FrameEstimator
+            from ud2e.core.frame_estimator import bundled_frame_estimator
 
-            self._frame_estimator = FrameEstimator.from_file()
+            self._frame_estimator = bundled_frame_estimator()
         up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
         estimate = self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
         return frame_candidates(estimate, given, judged=judged), estimate

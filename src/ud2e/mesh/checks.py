@@ -51,13 +51,20 @@ def component_labels(faces: np.ndarray, num_verts: int) -> tuple[np.ndarray, np.
     return labels[used], used
 
 
+def largest_component(faces: np.ndarray, num_verts: int) -> tuple[np.ndarray, int]:
+    """The vertex indices of the largest edge-connected piece (faces given), and how many vertices the faces
+    use in all."""
+    labels, used = component_labels(faces, num_verts)
+    return used[labels == np.bincount(labels).argmax()], len(used)
+
+
 def largest_component_share(faces: Int[np.ndarray, "F 3"], num_verts: int) -> float:
     """Share of the vertices used by faces that lie in the largest edge-connected piece (1.0 without faces)."""
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     if len(faces) == 0:
         return 1.0
-    labels, _ = component_labels(faces, num_verts)
-    return float(np.bincount(labels).max() / len(labels))
+    main, used = largest_component(faces, num_verts)
+    return float(len(main) / used)
 
 
 def component_warnings(

@@ -18,7 +18,7 @@ import scipy.sparse.linalg as sla
 from jaxtyping import Float, Int
 from scipy.spatial import cKDTree
 
-from ud2e.mesh.checks import component_labels
+from ud2e.mesh.checks import largest_component
 from ud2e.mesh.closest import closest_points_on_mesh
 
 __all__ = ["SpectralBasis", "interpolate_functions", "interpolated_basis", "laplace_beltrami_basis"]
@@ -82,8 +82,7 @@ def laplace_beltrami_basis(
     if not np.isfinite(verts).all():
         raise ValueError("verts hold non-finite values")
     if len(faces):
-        labels, used = component_labels(faces, len(verts))
-        main = used[labels == np.bincount(labels).argmax()]
+        main, _ = largest_component(faces, len(verts))
         if len(main) < len(verts):  # loose pieces or unused vertices: the basis of the largest piece
             return _largest_piece_basis(verts, faces, k, main)
     rl = _require_robust_laplacian()
