@@ -4,9 +4,9 @@ Populations: the README's FAUST pairs (35 inter pairs: the four draws) and FAUST
 by the default route (frames estimated), and their turned variants: the target turned by 90 and by 180
 degrees about the vertical and matched in the given frame (`--frame given`), which makes wrong maps. For each
 match: the geodesic error x100 (as in `faust_matching.py` / `faust_r_matching.py`), whether the warning
-fired, and the route's signals (orientation score, ARAP residual after the refit, Chamfer after) in the
-JSON. The table: per population, the pairs above 10 and how many of them were warned; the pairs below 5 and
-how many of them were warned.
+fired, and the route's signals (orientation score, ARAP residual after the refit, Chamfer after, the given
+frames' check) in the JSON. The table: per population, the pairs above 10 and how many of them were warned;
+the pairs below 5 and how many of them were warned.
 
     .venv/bin/python benchmarks/doubt_warning.py --data faust|faust_r [--json OUT] [--threads 1]
 
@@ -80,7 +80,7 @@ def main() -> None:
                 "warned": any(DOUBT in w for w in report["warnings"]),
                 "orientation_score": report.get("spectral", {}).get("orientation_score"),
                 "arap_after": report.get("fit", {}).get("arap_after"), "chamfer_after": report["chamfer"]["after"],
-                "unit_scale": report["units"]["target_scale"]})
+                "unit_scale": report["units"]["target_scale"], "given_check": report["frame"].get("given_check")})
             print(f"{i:03d} -> {j:03d} {name}: {records[-1]['geodesic_x100']:.2f}, warned {records[-1]['warned']}",
                   flush=True)
         if args.json:

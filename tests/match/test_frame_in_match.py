@@ -53,6 +53,44 @@ def test_without_the_estimate_a_turned_target_fails(pair):
     assert _error_cm(pair, ROTATIONS["180"], "given")[0] > 10.0
 
 
+DOUBT = "the map may be wrong"
+
+
+@pytest.mark.parametrize("name", ["90", "180"])
+def test_a_wrong_given_frame_is_doubted_by_the_estimated_frames_try(pair, name):
+    """--frame given on a turned target: the map is wrong and kept (the caller chose the frame), and the warning
+    says why: matched in the target's estimated frame, the refit fits better and the map differs."""
+    error, result = _error_cm(pair, ROTATIONS[name], "given")
+    assert error > 10.0, f"{name}: {error:.2f} cm (the given frame's map is kept)"
+    check = result.report["frame"]["given_check"]
+    assert check["target"]["degrees_from_given"] > 60 and check["source"]["degrees_from_given"] < 20
+    trial = check["estimated_frames_try"]
+    assert trial["arap_residual"] < trial["given_arap_residual"] and trial["maps_apart"] > 0.05
+    doubts = [w for w in result.report["warnings"] if w.startswith(DOUBT) and "looks turned" in w]
+    assert len(doubts) == 1 and "the target" in doubts[0] and "the source" not in doubts[0]
+
+
+def test_a_right_given_frame_is_not_doubted_and_costs_no_second_match(pair):
+    """The control: the upright pair in the given frame is right, both estimates agree with it, nothing more is
+    matched and nothing is warned."""
+    error, result = _error_cm(pair, ROTATIONS["0"], "given")
+    assert error < 3.0
+    check = result.report["frame"]["given_check"]
+    assert set(check) == {"source", "target"} and "estimated_frames_try" not in check
+    assert result.report["warnings"] == []
+
+
+def test_without_a_route_a_confidently_turned_given_frame_is_warned(pair):
+    source, target, _, matcher = pair
+    verts = target.verts @ ROTATIONS["180"].T
+    result = matcher.match((source.verts, source.faces), (verts, target.faces),
+                           MatchOptions(picture=False, frame="given", spectral_k=0))
+    assert any("the target" in w and "looks turned" in w for w in result.report["warnings"])
+    upright = matcher.match((source.verts, source.faces), (target.verts, target.faces),
+                            MatchOptions(picture=False, frame="given", spectral_k=0))
+    assert not any("looks turned" in w for w in upright.report["warnings"])
+
+
 def test_the_frame_option_is_checked():
     with pytest.raises(ValueError, match="--frame must be one of"):
         MatchOptions(frame="guess")
@@ -109,3 +147,36 @@ def test_without_a_route_a_doubtful_estimate_keeps_the_given_frame_and_says_so(p
     assert sum("estimated frame is uncertain" in w for w in result.report["warnings"]) == 2
     assert result.report["frame"]["target_estimate"]["used"] is False
     assert "tries" not in result.report["frame"]
+
+
+class _TurnedEstimator:
+    """Says the target (the second input) is turned half round, with the given confidence; the source upright."""
+
+    def __init__(self, confidence):
+        self.confidence, self.calls = confidence, 0
+
+    def estimate(self, verts, faces=None, *, up=None):
+        from ud2e.core.frame_estimator import FrameEstimate
+
+        self.calls += 1
+        if self.calls % 2 == 1:
+            return FrameEstimate(rotation=np.eye(3), center=np.zeros(3), confidence=0.99)
+        return FrameEstimate(rotation=yaw_rotation(180.0), center=np.zeros(3), confidence=self.confidence)
+
+
+@pytest.mark.parametrize("confidence", [0.99, 0.6])
+def test_a_sure_estimate_doubts_the_given_frame_even_where_the_residual_does_not(pair, confidence):
+    """A body turned back to front can be fitted almost rigidly the wrong way round, so the residual alone may
+    prefer a wrong given frame (measured on FAUST: 5 of 34 half-turned targets). Here the upright demo pair with
+    an estimator that wrongly says the target is half turned: the given frame's refit wins on residual, the
+    maps differ, and only a sure estimate (>= FRAME_SURE) doubts the kept map; an unsure one does not."""
+    source, target, truth, _ = pair
+    matcher = Matcher.from_checkpoint()
+    matcher._frame_estimator = _TurnedEstimator(confidence)
+    result = matcher.match((source.verts, source.faces), (target.verts, target.faces),
+                           MatchOptions(picture=False, frame="given"))
+    assert 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean() < 3.0
+    trial = result.report["frame"]["given_check"]["estimated_frames_try"]
+    assert trial["given_arap_residual"] < trial["arap_residual"] and trial["maps_apart"] > 0.05
+    doubted = any(w.startswith(DOUBT) and "looks turned" in w for w in result.report["warnings"])
+    assert doubted == (confidence >= 0.9)

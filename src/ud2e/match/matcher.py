@@ -45,7 +45,8 @@ from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_res
 from ud2e.core.route import RouteOutcome, refine_route, refine_spectrally, representative_rows
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.match.frames import FRAME_DOUBT, FRAME_SURE, FrameCandidate, best_try, frame_candidates
+from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, SAME_FRAME_DEGREES, FrameCandidate, best_try,
+                               frame_candidates)
 from ud2e.match.maps import carry_attributes
 from ud2e.match.options import MatchOptions
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
@@ -56,6 +57,7 @@ from ud2e.mesh.decimate import Decimation
 from ud2e.mesh.frame import input_scale, up_axis_rotation, yaw_rotation
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.map_orientation import orientation_score
+from ud2e.mesh.principal_axes import rotation_angle
 from ud2e.nn.model import UD2ENet
 
 __all__ = ["MatchResult", "Matcher", "default_checkpoint"]
@@ -297,13 +299,68 @@ class Matcher:
         "estimate-turn" keeps the up axis of `given` and estimates only the turn about it."""
         if mode == "given":
             return [FrameCandidate("given", given, None)], None
+        up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
+        estimate = self._estimate_frame(mesh, up)
+        return frame_candidates(estimate, given, judged=judged), estimate
+
+    def _estimate_frame(self, mesh: Mesh, up: np.ndarray | None = None):
+        """The bundled frame estimator's `FrameEstimate` of an input (loaded on first use)."""
         if self._frame_estimator is None:
             from ud2e.core.frame_estimator import bundled_frame_estimator
 
             self._frame_estimator = bundled_frame_estimator()
-        up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
-        estimate = self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
-        return frame_candidates(estimate, given, judged=judged), estimate
+        return self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
+
+    def _given_frame_checks(self, meshes: tuple[Mesh, Mesh], best: _Try, scales: tuple[float, float],
+                            names: tuple[str, str], options: MatchOptions,
+                            timings: dict[str, float]) -> tuple[list[str], dict]:
+        """Under `--frame given`, whether the inputs look turned from the frames their up axes name.
+
+        When an input's estimated frame lies SAME_FRAME_DEGREES or more from its given one (an estimate below
+        FRAME_DOUBT does not count: shapes that are not bodies get such estimates), the pair is matched
+        once more with every such input in its estimated frame. When that try's map differs from the kept one,
+        and either its refit has the lower ARAP residual (the judge of `ud2e.match.frames`) or every estimate
+        it used is sure (FRAME_SURE), the kept map is doubted: a body turned back to front can be fitted
+        rigidly the wrong way round, so the residual alone misses some. The kept map is never replaced: the
+        caller chose the given frames. Without a route, a sure estimate that far from the given frame is
+        warned about alone."""
+        judged = options.template is None and options.spectral_k > 0 and options.turns == 1
+        given = (up_axis_rotation(options.source_up), up_axis_rotation(options.target_up))
+        frames = [FrameCandidate("kept", best.src_rot, None), FrameCandidate("kept", best.tgt_rot, None)]
+        warnings, report, turned, sure = [], {}, [], []
+        clock = time.perf_counter()
+        for index, role in enumerate(("source", "target")):
+            if options.frame_mode(role) != "given":
+                continue
+            estimate = self._estimate_frame(meshes[index])
+            angle = float(rotation_angle(estimate.rotation, given[index]))
+            report[role] = {"estimate": estimate.to_report(), "degrees_from_given": round(angle, 2)}
+            if angle < SAME_FRAME_DEGREES or estimate.confidence < FRAME_DOUBT:  # agrees, or no telling (not a body?)
+                continue
+            turned.append(f"the {role} {names[index]} looks turned {angle:.0f} degrees from its given frame")
+            frames[index] = FrameCandidate("estimate", estimate.rotation, estimate.confidence)
+            sure.append(estimate.confidence)
+            if not judged and estimate.confidence >= FRAME_SURE:
+                warnings.append(f"{turned[-1]} (--frame given; estimated with confidence {estimate.confidence:.2f}):"
+                                " if it is, the map is wrong: look at match.png, or try --frame estimate")
+        timings["prepare"] += time.perf_counter() - clock
+        if not judged or not turned:
+            return warnings, report
+        rival = self._try(*meshes, *frames, *scales, names, options, timings)
+        trial = report["estimated_frames_try"] = {"arap_residual": rival.residual, "given_arap_residual": best.residual}
+        if rival.route is None or best.route is None:
+            return warnings, report
+        target = meshes[1].verts
+        apart = np.linalg.norm(target[best.route.correspondence] - target[rival.route.correspondence], axis=1).mean()
+        trial["maps_apart"] = float(apart / np.linalg.norm(np.ptp(target, axis=0)))
+        fits_better = rival.residual < best.residual
+        if trial["maps_apart"] > MAPS_APART and (fits_better or min(sure) >= FRAME_SURE):
+            why = (f"the refit fits {best.residual / rival.residual:.2f}x better there" if fits_better else
+                   f"the estimates are sure (confidence {min(sure):.2f})")
+            warnings.append(f"the map may be wrong: {' and '.join(turned)} (--frame given); matched in the "
+                            f"estimated frames, the map differs and {why}: look at match.png, or try --frame "
+                            "estimate")
+        return warnings, report
 
     def _choose_turn(self, src: PreparedShape, tgt: PreparedShape, tgt_mesh: Mesh, turns: int,
                      options: MatchOptions) -> tuple[float, dict]:
@@ -500,6 +557,9 @@ class Matcher:
         maps = [None if t.route is None else t.route.correspondence for t in tries]
         warnings += best.warnings + self._frame_warnings(maps, [t.residual for t in tries], kept, rival, labels,
                                                           names, src_estimate, tgt_estimate, tgt_mesh.verts)
+        given_warnings, given_check = self._given_frame_checks(
+            (src_mesh, tgt_mesh), best, (src_scale, tgt_scale), names, options, timings)
+        warnings += given_warnings
         report = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
                   "source_format": None if src_in.path is None else src_in.path.suffix.lower(), **best.report}
         frame_report = {"source_up_axis": options.source_up, "target_up_axis": options.target_up,
@@ -513,6 +573,14 @@ class Matcher:
                 used = labels[kept][0 if role == "source" else 1]
                 frame_report[f"{role}_estimate"] = {**estimate.to_report(), "used": used == "estimate",
                                                     "frame_used": used}
+        if given_check:
+            frame_report["given_check"] = given_check
+            frame_report["given_check_note"] = (
+                f"--frame given: when an input's estimated frame (confidence at least {FRAME_DOUBT}) lies "
+                f"{SAME_FRAME_DEGREES:g} degrees or more from its given one, the pair is matched once more with "
+                f"every such input in its estimated frame; a map there more than {MAPS_APART} of the target's size "
+                "apart (mean) from the kept one doubts it when its ARAP residual is lower or its estimates are at "
+                f"least {FRAME_SURE} sure")
         if len(tries) > 1:
             frame_report["tries"] = [{"source": a, "target": b, "arap_residual": t.residual, "kept": i == kept}
                                      for i, ((a, b), t) in enumerate(zip(labels, tries))]
