@@ -13,7 +13,7 @@ Error: the mean distance (cm) from each source vertex's mapped target position t
 only the source's original vertices count. Also per row: the pairs that printed a warning ("degenerate" or
 "may be wrong" separately), the share of distinct target positions the map reaches, and seconds a pair.
 
-    .venv/bin/python benchmarks/scan_robustness.py [--pairs 10] [--seed 0] [--threads 1]
+    .venv/bin/python benchmarks/scan_robustness.py [--pairs 10] [--seed 0] [--threads 1] [--rows "as it is,point cloud"]
 
 Needs ../shared/data/faust (research use only; read in place).
 """
@@ -69,7 +69,9 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=10)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--rows", default=None, help="only the rows whose names start with one of these (commas)")
     args = parser.parse_args()
+    starts = None if args.rows is None else tuple(name.strip() for name in args.rows.split(","))
     torch.set_num_threads(args.threads)
     data = FaustRegistrations(FAUST)
     subjects = [data.subject(i) for i in range(len(data))]
@@ -82,6 +84,8 @@ def main() -> None:
         tgt_v, tgt_f = np.asarray(b.verts, dtype=np.float64), np.asarray(b.faces)
         dense_source = subdivided(src_v, src_f)
         for name, (target, dense_src) in variants(tgt_v, tgt_f, np.random.default_rng([args.seed, i, j])).items():
+            if starts is not None and not name.startswith(starts):
+                continue
             source = dense_source if dense_src else (src_v, src_f)
             clock = time.perf_counter()
             result = matcher.match(source, target, MatchOptions(picture=False))

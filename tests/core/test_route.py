@@ -29,7 +29,8 @@ def test_match_options_hand_the_route_their_settings():
     """`ud2e evaluate` builds SpectralSettings(k=...) where `ud2e match` passes MatchOptions.spectral: the
     defaults of the two must be one route."""
     assert MatchOptions().spectral == SpectralSettings()
-    assert SpectralSettings() == (70, 1000, ANCHOR_WEIGHT)
+    assert SpectralSettings() == (70, 1000, None)
+    assert SpectralSettings().anchor_weight(point_cloud=False) == ANCHOR_WEIGHT
     chosen = MatchOptions(spectral_k=16, spectral_samples=150, spectral_anchor=2.0).spectral
     assert chosen == SpectralSettings(k=16, samples=150, anchor=2.0)
 

@@ -84,7 +84,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--spectral-samples", type=int, default=None, metavar="S",
                    help="farthest-point samples per shape on which --spectral iterates (default: 1000)")
     p.add_argument("--spectral-anchor", type=float, default=None, metavar="W",
-                   help="weight of the deformed source's positions in ZoomOut (default: 4; 0: plain ZoomOut)")
+                   help="weight of the deformed source's positions in ZoomOut (default: 4 onto a mesh, 8 onto a "
+                        "point cloud; 0: plain ZoomOut)")
     p.add_argument("--frame", choices=("given", "estimate", "estimate-turn"), default=None,
                    help="estimate: each input's up and facing are estimated by the bundled frame estimator "
                         "(an uncertain one is tried with its alternatives, judged by the route); estimate-turn: "

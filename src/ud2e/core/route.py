@@ -26,11 +26,18 @@ from ud2e.mesh.map_orientation import orientation_score
 from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
                                refine_map_through_decimation)
 
-__all__ = ["DEFAULT_SPECTRAL_K", "DEFAULT_SPECTRAL_SAMPLES", "ORIENTATION_DOUBT", "RouteOutcome", "SpectralSettings",
-           "refine_route", "refine_spectrally", "representative_rows"]
+__all__ = ["DEFAULT_SPECTRAL_K", "DEFAULT_SPECTRAL_SAMPLES", "ORIENTATION_DOUBT", "POINT_CLOUD_ANCHOR_WEIGHT",
+           "RouteOutcome", "SpectralSettings", "refine_route", "refine_spectrally", "representative_rows"]
 
 DEFAULT_SPECTRAL_K = 70  # the default route's eigenfunctions: about 5 s a 7k-vertex pair on 2 threads (README)
 DEFAULT_SPECTRAL_SAMPLES = 1000
+
+
+# A point cloud's basis is the point-cloud Laplacian's (on both shapes), less faithful than a mesh's, and the
+# deformed source's positions count for more: on held-out synthetic pairs with 10k-point targets (`ud2e synth
+# --seed 1`, `benchmarks/route_constants.py --point-cloud --pairs 16`, seeds 0 and 1) weight 8 gave mean map
+# errors of 7.95 and 6.06 cm against 8.64 and 8.86 at 4 (2: 10.49, 10.23; 16: 14.33, 7.27).
+POINT_CLOUD_ANCHOR_WEIGHT = 8.0
 
 
 class SpectralSettings(NamedTuple):
@@ -39,12 +46,20 @@ class SpectralSettings(NamedTuple):
     Attributes:
         k: eigenfunctions of the final functional map (> 0).
         samples: farthest-point samples per shape on which ZoomOut iterates.
-        anchor: weight of the deformed source's positions in ZoomOut (0: plain ZoomOut).
+        anchor: weight of the deformed source's positions in ZoomOut (0: plain ZoomOut); None: by the target
+            (`anchor_weight`).
     """
 
     k: int = DEFAULT_SPECTRAL_K
     samples: int = DEFAULT_SPECTRAL_SAMPLES
-    anchor: float = ANCHOR_WEIGHT
+    anchor: float | None = None
+
+    def anchor_weight(self, point_cloud: bool) -> float:
+        """The anchor weight used: `anchor` when given, else ANCHOR_WEIGHT onto a mesh and
+        POINT_CLOUD_ANCHOR_WEIGHT onto a point cloud."""
+        if self.anchor is not None:
+            return float(self.anchor)
+        return POINT_CLOUD_ANCHOR_WEIGHT if point_cloud else ANCHOR_WEIGHT
 
 
 # A final map whose orientation score is below this is doubtful. Calibrated on 3000 pairs of synthetic training
@@ -107,15 +122,17 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
     clock = time.perf_counter()
     correspondence, t2s = refined.source_to_target, refined.target_to_source
     if fit:
-        t2s = None  # read from the refitted deformation, at full resolution  # target -> source then comes from the refitted deformation, like the network's
+        t2s = None  # target -> source then comes from the refitted deformation, like the network's
         at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
         refitted, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
         if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
-            anchor = None
-            if settings.anchor > 0:
-                anchor = anchor_features(refitted, src.faces, tgt.verts, settings.anchor)
+            anchor, weight = None, settings.anchor_weight(len(tgt.faces) == 0)
+            if weight > 0:
+                anchor = anchor_features(refitted, src.faces, tgt.verts, weight)
             correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
-        # else: refined between decimations (large inputs): the map stays
+        # else: refined between decimations (large inputs): the map stays (refined once more, anchored to the
+        # refitted deformation, it moved by +0.01 cm on average, at most 0.07, on the first 6 dense targets of
+        # benchmarks/scan_robustness.py, for 2.5 s more)
         report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
         deformed = refitted
     _score_orientation(report["spectral"], src, tgt, correspondence, network_map)
@@ -151,10 +168,10 @@ def refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarr
         # the two bases are eigenfunctions of the same kind of operator and the functional map can be diagonal.
         empty = np.zeros((0, 3), dtype=np.int64)
         s_dec, t_dec = s_dec._replace(faces=empty), t_dec._replace(faces=empty)
+    weight = settings.anchor_weight(len(tgt.faces) == 0)
     zoomout = {"k": settings.k, "samples": settings.samples if samples is None else samples,
-               "step": SPECTRAL_STEP,
-               "anchor": deformed if settings.anchor > 0 else None,
-               "anchor_weight": settings.anchor or ANCHOR_WEIGHT}
+               "step": SPECTRAL_STEP, "anchor": deformed if weight > 0 else None,
+               "anchor_weight": weight or ANCHOR_WEIGHT}
     try:
         if full:
             refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed,
@@ -168,7 +185,7 @@ def refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarr
     except (ValueError, RuntimeError) as err:  # eigsh on a degenerate or disconnected shape
         raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
     info = {"k": int(refined.fmap.shape[0]), "samples": settings.samples, "step": SPECTRAL_STEP,
-            "anchor_weight": settings.anchor,
+            "anchor_weight": weight,
             "resolution": ("full (bases of the decimated meshes, interpolated)" if full
                            else "decimated meshes, carried to full resolution"),
             "seconds": {name: round(value, 4) for name, value in refined.seconds.items()}}

@@ -9,7 +9,6 @@ import numpy as np
 
 from ud2e.core.route import DEFAULT_SPECTRAL_K, DEFAULT_SPECTRAL_SAMPLES, SpectralSettings
 from ud2e.mesh.frame import validate_frame
-from ud2e.mesh.zoomout import ANCHOR_WEIGHT
 
 __all__ = ["MatchOptions"]
 
@@ -42,8 +41,9 @@ class MatchOptions:
             seeded by the deformation's map and anchored to the deformed source; 0: off, the network alone).
             The correspondence then comes from it.
         spectral_samples: farthest-point samples per shape on which ZoomOut iterates.
-        spectral_anchor: weight of the deformed source's positions in ZoomOut (`ud2e.mesh.zoomout.
-            ANCHOR_WEIGHT`; 0: plain ZoomOut, blind to left and right beyond its seed).
+        spectral_anchor: weight of the deformed source's positions in ZoomOut (0: plain ZoomOut, blind to left
+            and right beyond its seed); None: `ud2e.mesh.zoomout.ANCHOR_WEIGHT` onto a mesh,
+            `ud2e.core.route.POINT_CLOUD_ANCHOR_WEIGHT` onto a point cloud.
         frame: "estimate" (the default): each input's canonical frame (up and facing) is estimated by the
             bundled frame estimator (`ud2e.core.frame_estimator`), constrained to its up axis where one is
             given; an uncertain estimate is tried with its alternatives and the given frame, judged by the
@@ -71,7 +71,7 @@ class MatchOptions:
     units: str = "auto"
     spectral_k: int = DEFAULT_SPECTRAL_K
     spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
-    spectral_anchor: float = ANCHOR_WEIGHT
+    spectral_anchor: float | None = None
     turns: int = 1
     frame: str = "estimate"
 
@@ -101,7 +101,7 @@ class MatchOptions:
         if self.turns > 1 and (self.spectral_k == 0 or self.template is not None):
             raise ValueError("--turns scores each turn by its spectral map: it cannot be combined with "
                              "--network-only, --spectral 0 or --template (MatchOptions.turns)")
-        if not (np.isfinite(self.spectral_anchor) and self.spectral_anchor >= 0):
+        if self.spectral_anchor is not None and not (np.isfinite(self.spectral_anchor) and self.spectral_anchor >= 0):
             raise ValueError(f"--spectral-anchor must be a finite number >= 0, got {self.spectral_anchor} "
                              "(MatchOptions.spectral_anchor)")
         if self.partial and self.adapt_steps > 0:
