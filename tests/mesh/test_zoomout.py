@@ -162,3 +162,25 @@ def test_bases_of_decimated_copies_read_at_full_resolution_refine_as_well():
     assert np.linalg.norm(verts[seed] - verts[perm], axis=1).mean() / edge > 2.0  # the seed, target -> source
     assert error(refined.source_to_target) < 0.5
     assert refined.target_to_source is None
+
+
+def test_the_nearest_row_among_a_guess_neighbours_against_a_naive_search():
+    """`_nearest_among`, grouped by guess, against a loop over every query of its candidates (the vertices
+    nearest in space to its guessed row's vertex, as many as the function takes) with exact differences."""
+    from scipy.spatial import cKDTree
+
+    from ud2e.mesh.zoomout import NEAR_CANDIDATES, _nearest_among
+
+    rng = np.random.default_rng(0)
+    row_verts = rng.normal(size=(900, 3))
+    rows = np.hstack([rng.normal(size=(900, 12)), row_verts])
+    queries = rows[rng.integers(0, 900, size=700)] + 0.3 * rng.normal(size=(700, 15))
+    guess = rng.integers(0, 900, size=700) % 97  # few guesses, shared by many queries
+    found = _nearest_among(queries, rows, row_verts, guess, num_coarse=100)
+    count = max(16, NEAR_CANDIDATES * -(-900 // 100))
+    tree = cKDTree(row_verts)
+    naive = []
+    for query, guessed in zip(queries, guess):
+        candidates = tree.query(row_verts[guessed], k=count)[1]
+        naive.append(candidates[np.argmin(((rows[candidates] - query) ** 2).sum(axis=1))])
+    assert (found == np.array(naive)).all()

@@ -652,9 +652,12 @@ def _turn_warnings(info: dict) -> list[str]:
 
 
 def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:
-    """Chamfer distance (mean squared nearest distances, x->y plus y->x) in float64 with k-d trees."""
-    total = float(np.mean(cKDTree(y).query(x)[0] ** 2))
-    return total if one_sided else total + float(np.mean(cKDTree(x).query(y)[0] ** 2))
+    """Chamfer distance (mean squared nearest distances, x->y plus y->x) in float64 with k-d trees, queried on
+    as many threads as torch uses (`--threads`): the same distances (110k random points: 0.23 -> 0.12 s a
+    query on two threads)."""
+    workers = torch.get_num_threads()
+    total = float(np.mean(cKDTree(y).query(x, workers=workers)[0] ** 2))
+    return total if one_sided else total + float(np.mean(cKDTree(x).query(y, workers=workers)[0] ** 2))
 
 
 def _map_warnings(chamfer: dict, correspondence: np.ndarray, target: np.ndarray, partial: bool) -> list[str]:
