@@ -350,9 +350,7 @@ class Matcher:
         trial = report["estimated_frames_try"] = {"arap_residual": rival.residual, "given_arap_residual": best.residual}
         if rival.route is None or best.route is None:
             return warnings, report
-        target = meshes[1].verts
-        apart = np.linalg.norm(target[best.route.correspondence] - target[rival.route.correspondence], axis=1).mean()
-        trial["maps_apart"] = float(apart / np.linalg.norm(np.ptp(target, axis=0)))
+        trial["maps_apart"] = _maps_apart(meshes[1].verts, best.route.correspondence, rival.route.correspondence)
         fits_better = rival.residual < best.residual
         if trial["maps_apart"] > MAPS_APART and (fits_better or min(sure) >= FRAME_SURE):
             why = (f"the refit fits {best.residual / rival.residual:.2f}x better there" if fits_better else
@@ -491,10 +489,7 @@ class Matcher:
             return warnings
         if rival is None or maps[kept] is None or maps[rival] is None:
             return warnings
-        # where the two maps send each source vertex, on the target as given (the same vertices for both)
-        apart = np.linalg.norm(target[maps[kept]] - target[maps[rival]], axis=1).mean()
-        size = float(np.linalg.norm(np.ptp(target, axis=0)))
-        if apart > MAPS_APART * size:
+        if _maps_apart(target, maps[kept], maps[rival]) > MAPS_APART:
             warnings.append(
                 f"the frame of the pair is uncertain: the kept frames ({labels[kept][0]} for the source, "
                 f"{labels[kept][1]} for the target) fit only {residuals[rival] / residuals[kept]:.2f}x better than "
@@ -638,6 +633,13 @@ TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (mea
 TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
 TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
+
+
+def _maps_apart(target: np.ndarray, first: np.ndarray, second: np.ndarray) -> float:
+    """How far apart two maps onto the same target send each source vertex, on the target as given: the mean
+    distance over the target's bounding-box diagonal (compared with MAPS_APART)."""
+    apart = np.linalg.norm(target[first] - target[second], axis=1).mean()
+    return float(apart / np.linalg.norm(np.ptp(target, axis=0)))
 
 
 def _angle_between(a: float, b: float) -> float:
