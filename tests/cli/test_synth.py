@@ -40,6 +40,22 @@ def test_synth_process_writes_a_readable_dataset_and_refuses_other_settings(tmp_
     assert len(SyntheticHumans(out)) == 3  # the dataset is left as it was
 
 
+@pytest.mark.slow
+def test_synth_hard_poses_are_recorded_and_another_pose_set_is_refused(tmp_path):
+    out = tmp_path / "hard"
+    common = ("synth", "--n", "2", "--out", str(out), "--resolution", "small", "--seed", "1", "--quiet")
+    done = run_cli(*common, "--poses", "hard")
+    assert done.returncode == 0, done.stderr[-3000:]
+    index = json.loads((out / "index.json").read_text())
+    assert index["settings"]["poses"] == "hard"
+    assert all(s["pose_mode"] == "hard" and "pose_kind" in s for s in index["samples"])
+
+    again = run_cli(*common)  # the default, --poses standard
+    lines = again.stderr.strip().splitlines()
+    assert again.returncode == 2 and len(lines) == 1, again.stderr[-3000:]
+    assert lines[0].startswith("ud2e synth: error: ") and "poses: existing 'hard' vs requested 'standard'" in lines[0]
+
+
 def test_synth_bad_option_is_one_line_and_exit_2(tmp_path):
     done = run_cli("synth", "--n", "0", "--out", str(tmp_path / "never"), "--quiet")
     assert done.returncode == 2, done.stderr[-3000:]

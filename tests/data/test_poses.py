@@ -1,5 +1,8 @@
 """Tests of ud2e.data.poses: mode mix, ranges, mirroring and the meaning of the joint angles."""
 
+import hashlib
+import json
+
 import numpy as np
 import pytest
 
@@ -29,6 +32,32 @@ def test_seeded_and_forced_modes():
         assert poses.sample_pose(np.random.default_rng(1), mode).mode == mode
     with pytest.raises(ValueError, match="pose mode must be one of"):
         poses.sample_pose(np.random.default_rng(1), "dance")
+
+
+# Values computed with the sampler as it was before hard poses were added (existing dataset seeds must
+# regenerate the same bodies): seed/mode -> (mode, left hip flexion, right knee, left shoulder raise, spine twist).
+KNOWN_POSES = {
+    (0, None): ("random", -13.565926662233185, 37.463986317173095, 35.19474878809005, 13.191271139965806),
+    (7, None): ("random", 71.96071128064919, 18.66537688323488, 71.18385888279056, -0.21885952245470008),
+    (1, "gait"): ("gait", -5.918115820930768, 5.0, -28.58841986350929, 1.7754347462792304),
+    (123, "gait"): ("gait", 7.169573397410041, 5.0, -31.638788850666558, -2.150872019223012),
+    (1, "bent"): ("bent", 116.33114685703868, 45.544772628247614, 10.948788310189258, 46.052690495181),
+    (123, "random"): ("random", -7.287404452958602, 99.89064107751037, 74.4051477462063, 29.198580078332157),
+}
+KNOWN_STREAM_SHA256 = "e1ba42985e5be7c9c4d6aefc7ff69ebd7430444985675b523cdf8b9d7a747ef8"  # 200 mixed draws, seed 99
+
+
+def test_standard_modes_are_unchanged():
+    for (seed, mode), (name, hip, knee, shoulder, twist) in KNOWN_POSES.items():
+        p = poses.sample_pose(np.random.default_rng(seed), mode)
+        assert p.mode == name and p.kind is None
+        drawn = (p.left["hip_flexion"], p.right["knee"], p.left["shoulder_raise"], p.central["spine_twist"])
+        assert drawn == pytest.approx((hip, knee, shoulder, twist), abs=1e-12)
+    rng, digest = np.random.default_rng(99), hashlib.sha256()
+    for _ in range(200):
+        p = poses.sample_pose(rng)
+        digest.update(json.dumps([p.mode, p.left, p.right, p.central], sort_keys=True).encode())
+    assert digest.hexdigest() == KNOWN_STREAM_SHA256
 
 
 def test_random_mode_ranges_and_stance_leg():

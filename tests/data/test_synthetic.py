@@ -1,12 +1,21 @@
 """Tests of ud2e.data.synth_store and ud2e.data.synthetic: generation, resume, settings checks, reader."""
 
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from ud2e.data import body_model, hard_poses
 from ud2e.data.synth_store import generate_dataset
-from ud2e.data.synthetic import SyntheticHumans, sample_record
+from ud2e.data.synthetic import (
+    HARD_SHARE,
+    SyntheticHumans,
+    draws_hard_pose,
+    pose_bodies,
+    sample_record,
+    sample_seed,
+)
 
 N, SHARD = 10, 5
 
@@ -81,6 +90,7 @@ def test_mismatched_settings_are_refused(two_worker_set, tmp_path):
         ({"n": 2, "workers": 0}, "workers must be"),
         ({"n": 2, "resolution": "huge"}, "resolution must be"),
         ({"n": 2, "shard_size": 0}, "shard_size must be"),
+        ({"n": 2, "poses": "weird"}, "poses must be one of"),
     ],
 )
 def test_bad_arguments(tmp_path, kwargs, message):
@@ -118,3 +128,95 @@ def test_full_resolution_decimated_per_sample(tmp_path):
     np.testing.assert_array_equal(full.decimated.vertex_map, a.gt_index)
     gap = np.linalg.norm(full.verts - a.verts[a.gt_index], axis=1)
     assert gap.mean() < 0.02  # a full-resolution vertex lies near the decimated vertex it collapsed into
+
+
+# Records computed before hard poses were added: a standard dataset's index regenerates exactly.
+KNOWN_RECORD_5_0 = {
+    "index": 0,
+    "seed": 12631478326263854183,
+    "phenotypes": {
+        "gender": 0.5730779060675665,
+        "age": 0.8138123489021661,
+        "muscle": 0.5485343158191436,
+        "weight": 0.7115668240063748,
+        "height": 0.2866113794503002,
+        "proportions": 0.7543670400613262,
+    },
+    "sex": "female",
+    "pose_mode": "random",
+}
+
+
+def test_standard_records_are_unchanged():
+    assert sample_record(5, 0) == KNOWN_RECORD_5_0
+    assert sample_record(5, 0, "standard") == KNOWN_RECORD_5_0
+    assert [sample_record(5, i)["seed"] for i in (1, 2)] == [17996766564426832300, 4160164373342109173]
+    assert sample_record(5, 2)["sex"] == "male" and "pose_kind" not in sample_record(5, 2)
+
+
+def test_pose_sets_choose_the_hard_samples():
+    seeds = [sample_seed(9, i) for i in range(400)]
+    assert not any(draws_hard_pose(s, "standard") for s in seeds)
+    assert all(draws_hard_pose(s, "hard") for s in seeds)
+    mixed = [draws_hard_pose(s, "mixed") for s in seeds]
+    assert mixed == [draws_hard_pose(s, "mixed") for s in seeds]  # seeded
+    assert abs(np.mean(mixed) - HARD_SHARE) < 0.06
+    for i in range(12):
+        standard, chosen = sample_record(9, i), sample_record(9, i, "mixed")
+        assert chosen["phenotypes"] == standard["phenotypes"]  # the shape draws are the sample's own
+        if mixed[i]:
+            assert chosen["pose_mode"] == "hard" and chosen["pose_kind"] in hard_poses.HARD_KINDS
+        else:
+            assert chosen == standard
+    hard = sample_record(9, 0, "hard")
+    assert hard["pose_mode"] == "hard" and hard["pose_kind"] in hard_poses.HARD_KINDS
+    with pytest.raises(ValueError, match="poses must be one of"):
+        draws_hard_pose(seeds[0], "odd")
+
+
+def test_hard_dataset_generates_resumes_and_refuses_other_pose_sets(tmp_path):
+    root = tmp_path / "hard"
+    generate_dataset(root, 6, seed=3, workers=1, resolution="small", shard_size=3, poses="hard", progress=False)
+    data = SyntheticHumans(root)
+    assert data.pose_set == "hard" and data.settings["poses"] == "hard"
+    assert all(r["pose_mode"] == "hard" and r["pose_kind"] in hard_poses.HARD_KINDS for r in data.samples)
+    assert data.samples[4] == sample_record(3, 4, "hard")
+    body = body_model.load_body_model("small")
+    expected, _ = pose_bodies(body, [data.samples[4]["seed"]], [True])
+    np.testing.assert_array_equal(data[4].verts, expected[0])
+    standard, _ = pose_bodies(body, [data.samples[4]["seed"]])
+    assert np.abs(standard[0] - expected[0]).max() > 0.05  # a hard pose, not the standard one
+
+    (root / "shards" / "shard_00001.npz").unlink()
+    again = generate_dataset(root, 6, seed=3, workers=1, resolution="small", shard_size=3, poses="hard", progress=False)
+    assert again["generated_shards"] == 1
+    np.testing.assert_array_equal(SyntheticHumans(root)[4].verts, expected[0])
+    for other in ("standard", "mixed"):
+        with pytest.raises(ValueError, match=f"poses: existing 'hard' vs requested '{other}'"):
+            generate_dataset(root, 6, seed=3, resolution="small", shard_size=3, poses=other, progress=False)
+    with pytest.raises(ValueError, match="pose flags"):
+        pose_bodies(body, [1, 2], [True])
+
+
+def test_mixed_dataset_records_match_the_choice(tmp_path):
+    root = tmp_path / "mixed"
+    generate_dataset(root, 8, seed=11, workers=1, resolution="small", shard_size=8, poses="mixed", progress=False)
+    data = SyntheticHumans(root)
+    for i, record in enumerate(data.samples):
+        assert (record["pose_mode"] == "hard") == draws_hard_pose(record["seed"], "mixed")
+        assert record == sample_record(11, i, "mixed")
+
+
+def test_an_index_from_before_pose_sets_resumes_as_standard(tmp_path):
+    root = tmp_path / "old"
+    generate_dataset(root, 4, seed=2, workers=1, resolution="small", shard_size=2, progress=False)
+    before = _shard_bytes(root)
+    index = json.loads((root / "index.json").read_text())
+    del index["settings"]["poses"]  # as written before hard poses existed
+    (root / "index.json").write_text(json.dumps(index) + "\n")
+    (root / "shards" / "shard_00001.npz").unlink()
+    summary = generate_dataset(root, 4, seed=2, workers=1, resolution="small", shard_size=2, progress=False)
+    assert summary["generated_shards"] == 1 and _shard_bytes(root) == before
+    assert SyntheticHumans(root).pose_set == "standard"
+    with pytest.raises(ValueError, match="poses: existing 'standard' vs requested 'hard'"):
+        generate_dataset(root, 4, seed=2, resolution="small", shard_size=2, poses="hard", progress=False)

@@ -17,6 +17,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "--resolution", choices=("full", "small"), default="full",
         help="full: the 13k-vertex body model, QEM-decimated per sample; small: the shipped 2757-vertex model",
     )
+    p.add_argument(
+        "--poses", choices=("standard", "hard", "mixed"), default="standard",
+        help="standard: the standard pose mix; hard: every body in a hard pose (arms up, crouch, kneel, sit, "
+        "lie); mixed: a quarter of the bodies in hard poses, the rest standard",
+    )
     p.add_argument("--preview", action="store_true", help="write preview.png, a contact sheet of bodies")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -31,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
     summary = generate_dataset(
         args.out, args.n, seed=args.seed, workers=args.workers, resolution=args.resolution,
-        preview=args.preview, progress=not args.quiet,
+        preview=args.preview, progress=not args.quiet, poses=args.poses,
     )
     print(summary_line(summary))
     return 0

@@ -1,12 +1,16 @@
 """Random body poses for the synthetic-human generator (anny ships no pose prior).
 
 Only the main joints rotate (hips, knees, ankles, clavicles, shoulders, elbows, forearm twist, wrists,
-spine01-04, neck01-02, head); twist bones, fingers, toes and the pelvis stay at rest. Three modes:
+spine01-04, neck01-02, head); twist bones, fingers, toes and the pelvis stay at rest. Three standard modes,
+mixed with ``MODE_PROBABILITIES`` when no mode is asked for:
 
 - ``"gait"``: hips and arms swing in antiphase with a random phase and an amplitude of 15-45 degrees;
 - ``"random"``: bounded uniform joint angles (ranges of docs/notes) with one leg nearly straight;
 - ``"bent"``: a wider random mode (both legs free, ranges 1.4x wider), the stand-in for SURREAL's
   about 13% of "bent", sometimes unrealistic, poses.
+
+and ``"hard"``, never drawn by the mix: postures standing bodies never take (arms up, crouch, kneel, sit,
+lie; ``ud2e.data.hard_poses``), with the kind in ``PoseSample.kind``.
 
 Angles are drawn for the body's left side in anny's frame (Z up, -Y forward, +X the body's left) and
 mirrored for the right side. Rotations follow anny's ``"local-ref"`` parameterization: world-aligned axes
@@ -25,8 +29,9 @@ import numpy as np
 from jaxtyping import Float
 from scipy.spatial.transform import Rotation
 
-PoseMode = Literal["gait", "random", "bent"]
-POSE_MODES: tuple[str, ...] = ("gait", "random", "bent")
+PoseMode = Literal["gait", "random", "bent", "hard"]
+POSE_MODES: tuple[str, ...] = ("gait", "random", "bent")  # the standard modes, drawn by the mix
+HARD_MODE = "hard"
 # Mode probabilities: about a third gait, 13% bent as in the paper's SURREAL set, the rest bounded random.
 MODE_PROBABILITIES: tuple[float, ...] = (0.33, 0.54, 0.13)
 BENT_WIDENING = 1.4
@@ -127,21 +132,26 @@ class PoseSample:
     """One body pose: its mode and every joint angle in degrees.
 
     Attributes:
-        mode: "gait", "random" or "bent".
+        mode: "gait", "random", "bent" or "hard".
         left: degrees per side degree of freedom for the body's left side.
         right: the same for the right side (mirrored axes).
         central: degrees per spine/neck degree of freedom (summed over the chain's bones).
+        kind: the hard pose's kind ("arms_up", "crouch", "kneel", "sit" or "lie"); None for the
+            standard modes.
     """
 
     mode: str
     left: dict[str, float]
     right: dict[str, float]
     central: dict[str, float]
+    kind: str | None = None
 
 
-def _validate_mode(mode: str | None) -> None:
-    if mode is not None and mode not in POSE_MODES:
-        raise ValueError(f"pose mode must be one of {POSE_MODES} or None, got {mode!r}")
+def _validate_mode(mode: str | None, kind: str | None) -> None:
+    if mode is not None and mode not in (*POSE_MODES, HARD_MODE):
+        raise ValueError(f"pose mode must be one of {(*POSE_MODES, HARD_MODE)} or None, got {mode!r}")
+    if kind is not None and mode != HARD_MODE:
+        raise ValueError(f"a pose kind ({kind!r}) needs mode {HARD_MODE!r}, got mode {mode!r}")
 
 
 def _uniform(rng: np.random.Generator, low: float, high: float, widen: float = 1.0) -> float:
@@ -194,17 +204,22 @@ def _gait_pose(rng: np.random.Generator) -> PoseSample:
     return PoseSample("gait", sides["left"], sides["right"], central)
 
 
-def sample_pose(rng: np.random.Generator, mode: str | None = None) -> PoseSample:
+def sample_pose(rng: np.random.Generator, mode: str | None = None, kind: str | None = None) -> PoseSample:
     """Draw one pose.
 
     Args:
         rng: the sample's own generator (consumed in a fixed order, so a seed gives one pose).
-        mode: force a mode; None draws it with ``MODE_PROBABILITIES``.
+        mode: force a mode; None draws a standard one with ``MODE_PROBABILITIES``; "hard" draws a hard pose.
+        kind: with mode "hard", force its kind (``hard_poses.HARD_KINDS``); None draws it uniformly.
 
     Returns:
-        The pose's mode and joint angles in degrees.
+        The pose's mode (and kind) and joint angles in degrees.
     """
-    _validate_mode(mode)
+    _validate_mode(mode, kind)
+    if mode == HARD_MODE:
+        from ud2e.data.hard_poses import sample_hard_pose  # imports this module's building blocks
+
+        return sample_hard_pose(rng, kind)
     drawn = str(rng.choice(POSE_MODES, p=MODE_PROBABILITIES))
     mode = drawn if mode is None else mode
     if mode == "gait":
@@ -268,8 +283,13 @@ def pose_parameters(sample: PoseSample, bone_labels: Sequence[str]) -> Float[np.
 
 
 def pose_to_dict(sample: PoseSample) -> dict[str, object]:
-    """JSON-ready form of a pose (angles rounded to 0.01 degree; the seed regenerates them exactly)."""
+    """JSON-ready form of a pose (angles rounded to 0.01 degree; the seed regenerates them exactly).
+
+    Hard poses add ``"kind"`` after ``"mode"``; standard poses give the same dict as before hard poses.
+    """
+    kind = {} if sample.kind is None else {"kind": sample.kind}
     return {
         "mode": sample.mode,
+        **kind,
         **{part: {k: round(v, 2) for k, v in getattr(sample, part).items()} for part in ("left", "right", "central")},
     }

@@ -1,10 +1,12 @@
 """Generate a synthetic-human dataset on disk, resumably, in worker processes.
 
 Layout of ``out_dir``: ``index.json`` (format version, settings, one record per sample: seed, phenotypes,
-sex, pose mode), written first; ``shards/shard_00000.npz``... each holding ``shard_size`` consecutive
-samples, written whole by one worker through a temporary file and ``os.replace``, so a shard on disk is
-always complete. Running the same command again after a kill regenerates only the missing shards; the
-same settings give the same bytes.
+sex, pose mode and, for hard poses, ``pose_kind``), written first; ``shards/shard_00000.npz``... each
+holding ``shard_size`` consecutive samples, written whole by one worker through a temporary file and
+``os.replace``, so a shard on disk is always complete. Running the same command again after a kill
+regenerates only the missing shards; the same settings give the same bytes. The settings include the pose
+set (``poses``: "standard", "hard" or "mixed", see ``ud2e.data.synthetic``); an index written before pose
+sets existed counts as "standard".
 
 Shard arrays (``sample_index`` (S,), ``stature`` (S,) rest height in metres, and):
 - ``resolution="full"``: the posed 13348-vertex body decimated with QEM per sample: ``verts`` (sum V, 3)
@@ -39,16 +41,18 @@ from ud2e.data.synthetic import (
     TARGET_VERTS,
     SyntheticHumans,
     pose_bodies,
+    record_is_hard,
     render_preview,
     sample_record,
     shard_name,
+    validate_pose_set,
 )
 
 BATCH = 32  # bodies posed per anny call inside a shard (fixed, so that reruns give the same bytes)
 PREVIEW_FILE = "preview.png"
 
 
-def _settings(n: int, seed: int, resolution: str, shard_size: int) -> dict[str, Any]:
+def _settings(n: int, seed: int, resolution: str, shard_size: int, pose_set: str) -> dict[str, Any]:
     from ud2e.data.quiet_import import import_anny
 
     anny = import_anny()
@@ -58,6 +62,7 @@ def _settings(n: int, seed: int, resolution: str, shard_size: int) -> dict[str, 
         "seed": seed,
         "resolution": resolution,
         "shard_size": shard_size,
+        "poses": pose_set,
         "target_verts": TARGET_VERTS,
         "generator_version": GENERATOR_VERSION,
         "topology": body_model.TOPOLOGY,
@@ -66,7 +71,7 @@ def _settings(n: int, seed: int, resolution: str, shard_size: int) -> dict[str, 
     }
 
 
-def _validate_args(n: Any, seed: Any, workers: Any, resolution: Any, shard_size: Any) -> None:
+def _validate_args(n: Any, seed: Any, workers: Any, resolution: Any, shard_size: Any, pose_set: Any) -> None:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
         raise ValueError(f"n must be a positive number of samples, got {n!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -77,6 +82,7 @@ def _validate_args(n: Any, seed: Any, workers: Any, resolution: Any, shard_size:
         raise ValueError(f"resolution must be 'full' or 'small', got {resolution!r}")
     if isinstance(shard_size, bool) or not isinstance(shard_size, (int, np.integer)) or shard_size <= 0:
         raise ValueError(f"shard_size must be a positive int, got {shard_size!r}")
+    validate_pose_set(pose_set)
 
 
 def _open_index(out: Path, settings: dict[str, Any]) -> dict[str, Any]:
@@ -89,7 +95,7 @@ def _open_index(out: Path, settings: dict[str, Any]) -> dict[str, Any]:
                 f"{index_path} has format {index.get('format')!r} version {index.get('format_version')!r}; "
                 f"this generator writes {FORMAT!r} version {FORMAT_VERSION}: use a new --out directory"
             )
-        old = index.get("settings", {})
+        old = {"poses": "standard", **index.get("settings", {})}  # indexes from before pose sets: standard
         diff = {k: (old.get(k), settings[k]) for k in settings if old.get(k) != settings[k]}
         if diff:
             details = ", ".join(f"{k}: existing {a!r} vs requested {b!r}" for k, (a, b) in diff.items())
@@ -98,7 +104,7 @@ def _open_index(out: Path, settings: dict[str, Any]) -> dict[str, Any]:
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out} exists, is not empty and has no {INDEX_FILE}: refusing to write a dataset there")
     out.mkdir(parents=True, exist_ok=True)
-    samples = [sample_record(settings["seed"], i) for i in range(settings["n"])]
+    samples = [sample_record(settings["seed"], i, settings["poses"]) for i in range(settings["n"])]
     index = {"format": FORMAT, "format_version": FORMAT_VERSION, "settings": settings, "samples": samples}
     write_atomic(index_path, lambda tmp: tmp.write_text(json.dumps(index) + "\n"))
     return index
@@ -130,7 +136,9 @@ def _decimated_shard(body: body_model.BodyModel, posed: np.ndarray) -> dict[str,
     }
 
 
-def generate_shard(out_dir: str | Path, shard: int, seeds: list[int], first: int, resolution: str) -> int:
+def generate_shard(
+    out_dir: str | Path, shard: int, seeds: list[int], first: int, resolution: str, hard: list[bool] | None = None
+) -> int:
     """Generate and write one complete shard (the unit of work of a worker).
 
     Args:
@@ -139,14 +147,16 @@ def generate_shard(out_dir: str | Path, shard: int, seeds: list[int], first: int
         seeds: per-sample seeds of its samples, in order.
         first: index of its first sample.
         resolution: "full" or "small".
+        hard: per sample, whether it takes a hard pose (from its record); None: none does.
 
     Returns:
         The number of samples written.
     """
     body = body_model.load_body_model(resolution)
+    hard = [False] * len(seeds) if hard is None else hard
     posed, statures = [], []
     for start in range(0, len(seeds), BATCH):
-        p, s = pose_bodies(body, seeds[start : start + BATCH])
+        p, s = pose_bodies(body, seeds[start : start + BATCH], hard[start : start + BATCH])
         posed.append(p)
         statures.append(s)
     posed_all = np.concatenate(posed)
@@ -180,6 +190,7 @@ def generate_dataset(
     preview: bool = False,
     progress: bool = True,
     shard_size: int = 256,
+    poses: str = "standard",
 ) -> dict[str, Any]:
     """Generate (or finish) a synthetic-human dataset.
 
@@ -193,29 +204,33 @@ def generate_dataset(
         preview: also write ``preview.png``, a 4 x 6 contact sheet of the first bodies.
         progress: show a tqdm bar over samples.
         shard_size: samples per shard file.
+        poses: the pose set: "standard" (the standard pose mix), "hard" (every body in a hard pose: arms
+            up, crouch, kneel, sit, lie) or "mixed" (about ``synthetic.HARD_SHARE`` of them hard).
 
     Returns:
         Summary: out_dir, n, resolution, shards, generated_shards, seconds, samples_per_s, bytes,
         bytes_per_sample (and preview when written).
     """
-    _validate_args(n, seed, workers, resolution, shard_size)
+    _validate_args(n, seed, workers, resolution, shard_size, poses)
     n, seed, shard_size = int(n), int(seed), int(shard_size)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ValueError(f"out_dir {out} exists and is not a directory")
-    index = _open_index(out, _settings(n, seed, resolution, shard_size))
+    index = _open_index(out, _settings(n, seed, resolution, shard_size, poses))
     shard_dir = out / SHARD_DIR
     shard_dir.mkdir(exist_ok=True)
     remove_stale_temporaries(shard_dir)
 
     num_shards = -(-n // shard_size)
     seeds = [s["seed"] for s in index["samples"]]
+    hard = [record_is_hard(s) for s in index["samples"]]
     tasks = []
     for shard in range(num_shards):
         first = shard * shard_size
         count = min(shard_size, n - first)
         if not _shard_complete(shard_dir / shard_name(shard), first, count):
-            tasks.append((str(out), shard, seeds[first : first + count], first, resolution))
+            rows = slice(first, first + count)
+            tasks.append((str(out), shard, seeds[rows], first, resolution, hard[rows]))
     done = n - sum(len(t[2]) for t in tasks)
 
     from tqdm import tqdm

@@ -5,6 +5,12 @@ shape (``body_model.sample_phenotypes``) and then the pose (``poses.sample_pose`
 sample can be regenerated alone. A directory written by ``synth_store.generate_dataset`` holds
 ``index.json`` and ``shards/shard_00000.npz``...; ``SyntheticHumans(dir)`` reads it.
 
+Pose sets (the dataset setting ``poses``): ``"standard"`` draws the standard pose mix for every sample (the
+only set before hard poses; its bodies are unchanged), ``"hard"`` a hard pose (``hard_poses``: arms up,
+crouch, kneel, sit, lie) for every sample, ``"mixed"`` a hard pose for about ``HARD_SHARE`` of them, chosen
+per sample by a stream of its own (``draws_hard_pose``), so the shape and pose draws stay those of the
+sample's seed. Each sample's record says ``pose_mode`` ("hard" for hard poses, with ``pose_kind``).
+
 Correspondence (``Shape.gt_index``):
 - ``resolution="small"``: every sample has the small model's 2757-vertex topology: ``arange(2757)``.
 - ``resolution="full"``: each posed 13348-vertex body is QEM-decimated on its own (connectivity differs
@@ -29,8 +35,12 @@ from ud2e.data.shape import Shape
 
 FORMAT = "ud2e-synth"
 FORMAT_VERSION = 1
-# Bumped whenever the sampling or meshing changes what a seed produces.
+# Bumped whenever the sampling or meshing changes what a seed produces (adding the pose sets did not:
+# "standard" gives the same bodies as before, and the set is a setting of its own).
 GENERATOR_VERSION = 1
+POSE_SETS: tuple[str, ...] = ("standard", "hard", "mixed")
+HARD_SHARE = 0.25  # share of hard poses in a "mixed" set
+_HARD_CHOICE_STREAM = 1  # the per-sample stream deciding "hard or not" in a "mixed" set
 INDEX_FILE = "index.json"
 SHARD_DIR = "shards"
 TARGET_VERTS = 2757
@@ -45,39 +55,72 @@ def sample_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint64)[0])
 
 
-def sample_parameters(seed: int) -> tuple[dict[str, float], poses.PoseSample]:
+def validate_pose_set(pose_set: Any) -> None:
+    if pose_set not in POSE_SETS:
+        raise ValueError(f"poses must be one of {POSE_SETS}, got {pose_set!r}")
+
+
+def draws_hard_pose(seed: int, pose_set: str) -> bool:
+    """Whether the sample with its own seed ``seed`` takes a hard pose in a dataset of pose set ``pose_set``.
+
+    In a "mixed" set the choice comes from a stream of its own (seeded by the sample's seed and a stream
+    number), so it leaves the sample's shape and pose draws as they are.
+    """
+    validate_pose_set(pose_set)
+    if pose_set != "mixed":
+        return pose_set == "hard"
+    choice = np.random.default_rng(np.random.SeedSequence([seed, _HARD_CHOICE_STREAM]))
+    return bool(choice.random() < HARD_SHARE)
+
+
+def record_is_hard(record: dict[str, Any]) -> bool:
+    """Whether an index.json sample record holds a hard pose."""
+    return record.get("pose_mode") == poses.HARD_MODE
+
+
+def sample_parameters(seed: int, hard: bool = False) -> tuple[dict[str, float], poses.PoseSample]:
     """Phenotypes and pose of the sample whose own seed is ``seed``.
 
     Args:
         seed: the sample's seed (``sample_seed(dataset_seed, i)``).
+        hard: draw a hard pose (``hard_poses``) instead of one of the standard mix.
 
     Returns:
         ``(phenotypes, pose)``.
     """
     rng = np.random.default_rng(seed)
     phenotypes = body_model.sample_phenotypes(rng)
-    return phenotypes, poses.sample_pose(rng)
+    return phenotypes, poses.sample_pose(rng, poses.HARD_MODE if hard else None)
 
 
-def sample_record(dataset_seed: int, index: int) -> dict[str, Any]:
-    """The index.json entry of one sample: seed, phenotypes, sex and pose mode."""
+def sample_record(dataset_seed: int, index: int, pose_set: str = "standard") -> dict[str, Any]:
+    """The index.json entry of one sample: seed, phenotypes, sex, pose mode (and kind, for hard poses)."""
     seed = sample_seed(dataset_seed, index)
-    phenotypes, pose = sample_parameters(seed)
+    phenotypes, pose = sample_parameters(seed, draws_hard_pose(seed, pose_set))
     sex = "male" if phenotypes["gender"] <= 0.5 else "female"
-    return {"index": index, "seed": seed, "phenotypes": phenotypes, "sex": sex, "pose_mode": pose.mode}
+    record = {"index": index, "seed": seed, "phenotypes": phenotypes, "sex": sex, "pose_mode": pose.mode}
+    if pose.kind is not None:  # standard records stay as they were before hard poses
+        record["pose_kind"] = pose.kind
+    return record
 
 
-def pose_bodies(body: body_model.BodyModel, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+def pose_bodies(
+    body: body_model.BodyModel, seeds: Sequence[int], hard: Sequence[bool] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Posed and rest-pose vertices of the samples with these seeds, in one batch.
 
     Args:
         body: the body model.
         seeds: per-sample seeds.
+        hard: per sample, whether it takes a hard pose (``record_is_hard``); None: none does.
 
     Returns:
         ``(posed, statures)``: (B, V, 3) float32 FAUST-frame vertices and (B,) float32 rest heights (m).
     """
-    params = [sample_parameters(s) for s in seeds]
+    hard = [False] * len(seeds) if hard is None else list(hard)
+    if len(hard) != len(seeds):
+        raise ValueError(f"got {len(hard)} hard-pose flags for {len(seeds)} seeds")
+    params = [sample_parameters(s, h) for s, h in zip(seeds, hard)]
     phenotypes = [p for p, _ in params]
     transforms = np.stack([poses.pose_parameters(pose, body.bone_labels) for _, pose in params])
     posed = body.pose(phenotypes, transforms)
@@ -114,6 +157,7 @@ class SyntheticHumans:
         self.settings: dict[str, Any] = self.index["settings"]
         self.samples: list[dict[str, Any]] = self.index["samples"]
         self.resolution: str = self.settings["resolution"]
+        self.pose_set: str = self.settings.get("poses", "standard")  # sets written before hard poses
         self.shard_size: int = self.settings["shard_size"]
         num_shards = -(-len(self.samples) // self.shard_size)
         missing = [s for s in range(num_shards) if not self._shard_path(s).is_file()]
@@ -182,7 +226,7 @@ class SyntheticHumans:
         i = self._check(i)
         arrays = self.sample_arrays(i)
         full = body_model.load_body_model("full")
-        posed, _ = pose_bodies(full, [self.samples[i]["seed"]])
+        posed, _ = pose_bodies(full, [self.samples[i]["seed"]], [record_is_hard(self.samples[i])])
         vertex_map = arrays.get("vertex_map", body_model.load_asset_maps()["full_to_small"])
         decimated = Decimation(arrays["verts"].astype(np.float64), arrays["faces"], vertex_map.astype(np.int64))
         return Shape(
@@ -232,7 +276,8 @@ def render_preview(dataset: SyntheticHumans, path: str | Path, rows: int = 4, co
         colors = plt.cm.bone(0.15 + 0.75 * shade)
         ax.add_collection(PolyCollection(tri[front][order][:, :, :2], facecolors=colors, edgecolors="none"))
         stature = float(dataset.sample_arrays(k)["stature"])
-        ax.set_title(f"{k}: {info['sex'][0].upper()} {stature:.2f} m {info['pose_mode']}", fontsize=8)
+        pose = info.get("pose_kind", info["pose_mode"])
+        ax.set_title(f"{k}: {info['sex'][0].upper()} {stature:.2f} m {pose}", fontsize=8)
     fig.suptitle(f"{dataset.name}: {len(dataset)} bodies, {dataset.resolution} resolution (front view)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
