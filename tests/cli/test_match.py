@@ -21,7 +21,7 @@ REPORT_KEYS = {
     "format", "source", "target", "checkpoint", "vertices", "target_is_point_cloud", "units", "chamfer", "stages",
     "stage_chamfer", "options", "timings_s", "warnings",
 }
-STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "spectral", "fit",
+STAGE_TIMINGS = {"load", "prepare", "network", "adapt", "latent", "refine", "deformation", "screen", "spectral", "fit",
                  "write", "picture", "import", "checkpoint"}  # the last two: the command line's own
 
 

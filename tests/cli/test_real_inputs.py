@@ -111,14 +111,17 @@ def test_a_source_in_metres_and_a_target_in_millimetres(data, tmp_path, capsys):
     assert np.ptp(deformed[:, 1]) == pytest.approx(1700.0, rel=0.1)  # written in the target's units
 
 
-def test_wrong_units_give_a_degenerate_map_warning_that_quiet_silences(data, tmp_path, capsys):
+def test_wrong_units_are_warned_about_and_quiet_silences_it(data, tmp_path, capsys):
     code, _, err = _match(capsys, data, "body.ply", "body_mm.ply", tmp_path / "loud", "--units", "m")
     assert code == 0
-    assert any(line.startswith("ud2e match: warning: the map is degenerate") for line in err)
+    assert any(line.startswith("ud2e match: warning: the source and the target differ 1000x in size with --units m")
+               for line in err)
     code, _, err = _match(capsys, data, "body.ply", "body_mm.ply", tmp_path / "quiet", "--units", "m", "--quiet")
     assert (code, err) == (0, [])
     report = json.loads((tmp_path / "quiet" / "report.json").read_text())
-    assert any(w.startswith("the map is degenerate") for w in report["warnings"])
+    assert any(w.startswith("the source and the target differ") for w in report["warnings"])
+    code, _, err = _match(capsys, data, "body.ply", "body_mm.ply", tmp_path / "auto")  # --units auto: each its own
+    assert code == 0 and not any("differ" in line and "in size" in line for line in err)
 
 
 def test_a_z_up_target_is_flagged_and_matched_with_target_up_axis(data, tmp_path, capsys):

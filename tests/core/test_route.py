@@ -114,21 +114,26 @@ def test_the_bases_carry_a_map_the_anchor_alone_gets_wrong():
 def test_with_a_noise_basis_the_route_does_not_recover_the_map(monkeypatch):
     """The control of the test above: with the eigenbases replaced by noise, the route's map is as poor as
     the anchor's (so the test above fails when the bases carry no information)."""
-    import ud2e.mesh.zoomout
+    import ud2e.core.spectrum
 
-    real = ud2e.mesh.zoomout._basis
-    monkeypatch.setattr(ud2e.mesh.zoomout, "_basis", lambda verts, faces, k, coarse: np.random.default_rng(
-        len(verts)).normal(size=real(verts, faces, k, coarse).shape))
+    real = ud2e.core.spectrum.laplace_beltrami_basis
+
+    def noise(verts, faces, k):
+        basis = real(verts, faces, k)
+        return basis._replace(evecs=np.random.default_rng(len(verts)).normal(size=basis.evecs.shape))
+
+    monkeypatch.setattr(ud2e.core.spectrum, "laplace_beltrami_basis", noise)
     _, routed = _noisy_renumbered_errors()
     assert routed > 0.3, routed
 
 
 def test_a_dense_source_is_scored_on_its_decimation():
-    """Above SPECTRAL_FULL_RESOLUTION vertices the orientation score reads the decimated source: a right map
-    with the small-scale noise of any real map (each vertex sent to a random vertex within 2.5 edges) folds many of
-    a dense mesh's tiny triangles but none of the decimation's."""
-    from ud2e.core.route import SPECTRAL_FULL_RESOLUTION, _score_orientation
-    from ud2e.mesh.map_orientation import orientation_score
+    """The route reads the orientation score on the source's decimation (its patches made once): a right map
+    with the small-scale noise of any real map (each vertex sent to a random vertex within 2.5 edges) keeps a
+    score near 1 on a 41k-vertex mesh, where the former per-triangle score at full resolution folds."""
+    from ud2e.core.route import _SenseScore, pair_spectra
+    from ud2e.core.spectrum import SPECTRAL_FULL_RESOLUTION
+    from ud2e.mesh.map_orientation import triangle_orientation_score
     from scipy.spatial import cKDTree
 
     verts, faces, _ = bumpy_body(6)  # 40,962 vertices
@@ -138,7 +143,9 @@ def test_a_dense_source_is_scored_on_its_decimation():
     edge = np.linalg.norm(verts[faces[:, 0]] - verts[faces[:, 1]], axis=1).mean()
     near = cKDTree(verts).query_ball_point(verts, r=2.5 * edge)  # a few edges: far below the decimation's
     noisy = np.array([rng.choice(n) for n in near], dtype=np.int64)
-    info = {}
-    _score_orientation(info, dense, dense, noisy, noisy)
-    assert info["orientation_score"] > 0.9
-    assert orientation_score(verts, faces, verts, faces, noisy) < 0.5  # read at full resolution: the control
+    sense = _SenseScore(dense, dense, pair_spectra(dense, dense, 8, 50)[0])
+    assert sense(noisy) > 0.9 and sense(noisy[sense.rows]) == sense(noisy)
+    mirrored = cKDTree(verts).query(verts * [-1.0, 1.0, 1.0])[1]
+    assert sense(mirrored) < -0.5  # it does tell
+    # per triangle at full resolution (the former score): the noise folds them
+    assert triangle_orientation_score(verts, faces, verts, faces, noisy) < 0.5

@@ -67,7 +67,8 @@ def model():
 
 
 def fast(**kw) -> EvaluationOptions:
-    return EvaluationOptions(**{"max_pairs": 4, "max_targets": 3, "geodesic": "dijkstra", **kw})
+    """Quick options on the blobs, in their own frame (the frame estimator knows bodies, not blobs)."""
+    return EvaluationOptions(**{"max_pairs": 4, "max_targets": 3, "geodesic": "dijkstra", "frame": "given", **kw})
 
 
 def test_identity_initialized_model_equals_identity_baseline(model):

@@ -116,21 +116,21 @@ class _DoubtfulEstimator:
         return FrameEstimate(rotation=yaw_rotation(180.0), center=np.zeros(3), confidence=0.3)
 
 
-def test_a_doubtful_wrong_estimate_loses_to_the_given_frame_in_the_route(pair):
-    """The target's estimate (a half turn, confidence 0.3) and its given frame both go through the route; the
-    given frame's refit has the lower ARAP residual and is kept, so the match is right and the report says why.
-    (Measured: ARAP residual 0.0129 against 0.0237 for the half turn.)"""
+def test_a_wrong_estimate_loses_to_its_half_turn_in_the_judge(pair):
+    """The target's estimate is a half turn (confidence 0.3): its half-turn variant (the right frame) is a
+    candidate too, and the judge keeps it over the estimate, so the match is right and the report says why."""
     source, target, truth, _ = pair
     matcher = Matcher.from_checkpoint()
     matcher._frame_estimator = _DoubtfulEstimator(sure_first=True)
     result = matcher.match((source.verts, source.faces), (target.verts, target.faces),
                            MatchOptions(picture=False, frame="estimate"))
     frame = result.report["frame"]
-    assert frame["target_estimate"]["frame_used"] == "given" and frame["source_estimate"]["frame_used"] == "estimate"
-    tries = frame["tries"]
-    assert [(t["source"], t["target"]) for t in tries] == [("estimate", "estimate"), ("estimate", "given")]
-    kept = [t for t in tries if t["kept"]]
-    assert len(kept) == 1 and kept[0]["arap_residual"] == min(t["arap_residual"] for t in tries)
+    assert frame["target_estimate"]["frame_used"] == "half-turn" and frame["source_estimate"]["frame_used"] == "estimate"
+    assert np.allclose(frame["target_rotation"], np.eye(3), atol=1e-6)
+    routed = [c for c in frame["candidates"] if c.get("routed")]
+    kept = [c for c in frame["candidates"] if c.get("kept")]
+    assert len(kept) == 1 and kept[0]["judge_score"] == max(c["judge_score"] for c in routed)
+    assert {c["target_frame"] for c in frame["candidates"]} >= {"estimate", "half-turn"}
     error = 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean()
     assert error < 3.0  # the half turn was not applied
 

@@ -65,17 +65,46 @@ def test_the_picture_stands_each_input_up_by_the_rotation_its_match_used():
 
 
 def test_a_close_rival_whose_map_differs_is_warned_about_and_one_that_agrees_is_not():
+    from ud2e.match.candidates import Candidate
+    from ud2e.match.frames import FrameCandidate
     from ud2e.match.matcher import Matcher
 
     target = np.random.default_rng(0).normal(size=(50, 3))
     same, other = np.arange(50), np.roll(np.arange(50), 25)
-    labels = [("estimate", "estimate"), ("estimate", "alternative 1")]
+    estimate = FrameCandidate("estimate", np.eye(3), 0.9)
+    kept = Candidate(estimate, estimate, "network")
+    rival = Candidate(estimate, FrameCandidate("half-turn", yaw_rotation(180.0), None), "identity")
 
     def warnings(rival_map, rival):
-        return Matcher._frame_warnings([same, rival_map], [0.0116, 0.0120], 0, rival, labels, ("a", "b"), None,
-                                       None, target)
+        return Matcher._rival_warnings(kept, rival, (0.91, 0.88), (same, rival_map), target)
 
-    warned = warnings(other, 1)
-    assert len(warned) == 1 and "the frame of the pair is uncertain" in warned[0] and "1.03x" in warned[0]
-    assert warnings(same, 1) == []
+    warned = warnings(other, rival)
+    assert len(warned) == 1 and warned[0].startswith("the map may be wrong: two candidates score almost the same")
+    assert "network seed, source estimate, target estimate: 0.91, kept" in warned[0]
+    assert "identity seed, source estimate, target half-turn: 0.88" in warned[0]
+    assert warnings(same, rival) == []
     assert warnings(other, None) == []
+
+
+def test_every_estimate_brings_its_half_turn_and_its_upside_down_flip():
+    """Whatever the confidence: a body with both arms raised is estimated upside down at 0.96."""
+    from ud2e.match.frames import HALF_TURN, UPSIDE_DOWN, frame_variants
+
+    estimate = _estimate(0.99)
+    frames = frame_variants(estimate, GIVEN)
+    assert [f.label for f in frames] == ["estimate", "half-turn", "upside down", "given"]
+    up, facing = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    half, flip = frames[1].rotation, frames[2].rotation
+    assert np.allclose(half @ up, up) and np.allclose(half @ facing, -facing)  # the same up, facing back
+    assert np.allclose(flip @ up, -up) and np.allclose(flip @ facing, facing)  # head down, facing the same way
+    for rotation in (HALF_TURN, UPSIDE_DOWN):
+        assert np.isclose(np.linalg.det(rotation), 1.0)
+
+
+def test_frame_variants_keep_the_up_axis_when_it_was_given_and_drop_near_duplicates():
+    from ud2e.match.frames import FRAME_VARIANTS, frame_variants
+
+    frames = frame_variants(_estimate(0.6, (180.0, 0.3), (10.0, 0.1)), yaw_rotation(90.0), up_given=True)
+    assert [f.label for f in frames] == ["estimate", "alternative 1", "given"]  # the half-turn is alternative 1
+    many = frame_variants(_estimate(0.3, (90.0, 0.3), (135.0, 0.2), (225.0, 0.1)), yaw_rotation(300.0))
+    assert len(many) == FRAME_VARIANTS and many[0].label == "estimate"

@@ -236,7 +236,7 @@ def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientat
     assert _orientation_warnings({"orientation_score": 0.7}) == []
     assert _orientation_warnings({"orientation_score": None}) == []
     assert _orientation_warnings({"orientation_score": ORIENTATION_DOUBT}) == []
-    (line,) = _orientation_warnings({"orientation_score": 0.3})  # below the doubt threshold (0.4)
+    (line,) = _orientation_warnings({"orientation_score": 0.3})  # below the doubt threshold (0.6)
     assert "score +0.30" in line and "may be wrong" in line and "match.png" in line
     assert "--turns" not in line  # it breaks right maps of upright bodies: not advice for every doubtful map
     with pytest.raises(ValueError, match="spectral_k"):
@@ -246,9 +246,9 @@ def test_spectral_refinement_gives_both_maps_and_warns_about_a_reversed_orientat
 def test_spectral_refinement_of_large_inputs_runs_between_the_decimations(matcher, monkeypatch):
     """Above the size limit the refinement maps decimated meshes and reads the map at full resolution near
     where the decimated map puts each vertex; a shape onto itself then maps (almost) every vertex to itself."""
-    import ud2e.core.route
+    import ud2e.core.spectrum
 
-    monkeypatch.setattr(ud2e.core.route, "SPECTRAL_FULL_RESOLUTION", 500)
+    monkeypatch.setattr(ud2e.core.spectrum, "SPECTRAL_FULL_RESOLUTION", 500)
     sphere = trimesh.creation.icosphere(subdivisions=3)  # 642 vertices, decimated to 300
     verts, faces = np.asarray(sphere.vertices) * [0.3, 0.9, 0.2], np.asarray(sphere.faces)
     result = matcher.match((verts, faces), (verts, faces), MatchOptions(spectral_k=16, spectral_samples=150))

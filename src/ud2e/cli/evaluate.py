@@ -29,12 +29,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--adapt-lr", type=float, default=1e-3, help="learning rate of --adapt")
     p.add_argument("--route", choices=("network", "both"), default="network",
                    help="network: the network's deformation (the paper's route, as ud2e match --network-only); "
-                        "both: also ud2e match's default route (anchored ZoomOut + refit) as method "
-                        "default_route, about 2 s more a pair")
-    p.add_argument("--frame", choices=("given", "estimate"), default="given",
-                   help="given: shapes in the dataset's frame, as the published protocols align them; estimate: "
-                        "each shape turned into the network's frame by the frame estimator first, as ud2e match "
-                        "does by default")
+                        "both: also ud2e match's default route (its candidates and judge, anchored ZoomOut, the "
+                        "refit: Matcher.match) as method default_route, about 2 s more a pair")
+    p.add_argument("--frame", choices=("given", "estimate"), default="estimate",
+                   help="estimate (as ud2e match): each shape turned into the network's frame by the frame "
+                        "estimator first, and the default route's frames estimated and judged as ud2e match "
+                        "does; given: shapes in the dataset's frame, as the published protocols align them "
+                        "(the default route with --frame given)")
     p.add_argument("-o", "--out", required=True,
                    help="output folder: metrics.json, metrics.md, pck.png (it must not exist or be empty)")
     p.add_argument("--overwrite", action="store_true",

@@ -18,7 +18,7 @@ Shapes: full-resolution source (V, 3), decimated (V_d, 3), deformation graph (N,
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -92,6 +92,29 @@ def prepare_shape(
         verts=verts, faces=faces, decimation=decimation, center=center, prepared=prepared, geometry=geometry,
         warnings=notes,
     )
+
+
+@torch.no_grad()
+def rotate_prepared(shape: PreparedShape, rotation: np.ndarray) -> PreparedShape:
+    """`shape` rigidly rotated about the origin by `rotation` (3, 3): what `prepare_shape` gives for the rotated
+    vertices with the rotated decimation and the same generator, without building the hierarchy again (every
+    table of a preparation is made of distances and connectivity, so only positions turn)."""
+    rotation = np.asarray(rotation, dtype=np.float64)
+    if rotation.shape != (3, 3):
+        raise ValueError(f"rotation must be (3, 3), got {rotation.shape}")
+    p = shape.prepared
+    turn = torch.as_tensor(rotation.T, dtype=p.verts.dtype, device=p.verts.device)
+    levels = tuple(level._replace(verts=level.verts @ turn) for level in p.hierarchy.levels)
+    inputs = p.inputs
+    if inputs is not None:
+        inputs = inputs._replace(feats=inputs.feats @ turn.to(inputs.feats.dtype),
+                                 positions=None if inputs.positions is None else
+                                 inputs.positions @ turn.to(inputs.positions.dtype))
+    prepared = replace(p, verts=p.verts @ turn, hierarchy=p.hierarchy._replace(levels=levels), inputs=inputs,
+                       goals=None if p.goals is None else p.goals @ turn)
+    decimation = shape.decimation._replace(verts=np.asarray(shape.decimation.verts) @ rotation.T)
+    return replace(shape, verts=shape.verts @ rotation.T, decimation=decimation, center=rotation @ shape.center,
+                   prepared=prepared)
 
 
 @torch.no_grad()

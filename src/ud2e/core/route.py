@@ -21,8 +21,8 @@ from scipy.spatial import cKDTree
 from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors
 from ud2e.deform.embedded import NodeTransforms
 from ud2e.deform.fit import fit_to_goals
-from ud2e.mesh.checks import largest_component_share
-from ud2e.mesh.map_orientation import orientation_score
+from ud2e.core.spectrum import ShapeSpectrum, shape_spectrum
+from ud2e.mesh.map_orientation import orientation_score, target_normals
 from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
                                refine_map_through_decimation)
 
@@ -62,14 +62,12 @@ class SpectralSettings(NamedTuple):
         return POINT_CLOUD_ANCHOR_WEIGHT if point_cloud else ANCHOR_WEIGHT
 
 
-# A final map whose orientation score is below this is doubtful. Calibrated on 3000 pairs of synthetic training
-# bodies matched by the default route with the bundled model (the first teacher cache of `ud2e self-train`,
-# scored against the bodies' ground truth by `benchmarks/teacher_filters.py`, its second table): below
-# 0.4 lie 74% of the wrong maps (mean error above 10 cm) and 2.6% of the right ones (below 5 cm); the earlier
-# threshold 0.6 caught all wrong maps but warned about 79% of the right ones (synthetic bodies score lower than
-# FAUST registrations: on 35 FAUST pairs the 6 wrong maps scored -0.51 to 0.56 and 5 of 29 right ones 0.51-0.60).
-ORIENTATION_DOUBT = 0.4
-DOUBT_CAUGHT, DOUBT_FALSE = 74, 2.6  # percent of wrong and of right synthetic maps below the threshold
+# A final map whose orientation score (`ud2e.mesh.map_orientation`, read on geodesic patches) is below this is
+# doubtful. Calibrated on the judge's 142 synthetic pairs with a hard pose in random orientations (the maps the
+# judge keeps, `benchmarks/judge_calibration.py --hard --rotate both`, docs/BENCHMARKS.md "The judge"): the
+# right maps (below 5 cm) score 0.65 and more (5% below 0.76), 5 of the 5 wrong ones (above 10 cm) below 0.6.
+ORIENTATION_DOUBT = 0.6
+DOUBT_CAUGHT, DOUBT_FALSE = (5, 5), (0, 131)  # wrong and right synthetic maps below it, of how many
 
 
 class RouteOutcome(NamedTuple):
@@ -82,6 +80,7 @@ class RouteOutcome(NamedTuple):
         report: the "spectral" and "fit" sections of report.json (empty when the refinement failed).
         warnings: one line each.
         seconds: {"spectral": ..., "fit": ...}.
+        transforms: the node transforms refitted to the map (None when not refitted).
     """
 
     deformed: np.ndarray
@@ -90,10 +89,12 @@ class RouteOutcome(NamedTuple):
     report: dict
     warnings: list
     seconds: dict
+    transforms: NodeTransforms | None = None
 
 
 def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, transforms: NodeTransforms | None,
-                 settings: SpectralSettings, *, tgt_scale: float = 1.0) -> RouteOutcome:
+                 settings: SpectralSettings, *, tgt_scale: float = 1.0,
+                 spectra: tuple[ShapeSpectrum, ShapeSpectrum] | None = None) -> RouteOutcome:
     """The default route after the deformation: ZoomOut anchored to the deformed source (`refine_spectrally`);
     with the deformation's node `transforms`, those refitted to the refined map and the map read once more,
     anchored to the refitted deformation. A shape without a usable eigenbasis keeps the network's map, warned.
@@ -105,6 +106,7 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
             template route).
         settings: the spectral refinement's k (> 0), samples and anchor weight.
         tgt_scale: the target's unit scale (report distances in the target's own units).
+        spectra: both shapes' eigenfunctions and samples (`pair_spectra`), computed here when not given.
     """
     network_map = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
     clock = time.perf_counter()
@@ -112,8 +114,11 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
     rows = representative_rows(src) if fit else None
     report: dict = {}
     try:
-        refined, report["spectral"] = refine_spectrally(src, tgt, deformed, settings, both_ways=not fit,
-                                                        source_rows=rows)
+        if spectra is None:
+            spectra = pair_spectra(src, tgt, settings.k, settings.samples)
+        sense = _SenseScore(src, tgt, spectra[0])
+        refined, report["spectral"] = _refine_keeping_sense(src, tgt, deformed, settings, network_map, sense,
+                                                            both_ways=not fit, source_rows=rows, spectra=spectra)
     except ValueError as err:  # a triangle soup or a degenerate shape: no usable eigenbasis
         seconds = {"spectral": time.perf_counter() - clock, "fit": 0.0}
         return RouteOutcome(deformed, network_map, None, {},
@@ -124,7 +129,7 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
     if fit:
         t2s = None  # target -> source then comes from the refitted deformation, like the network's
         at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
-        refitted, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
+        refitted, transforms, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
         if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
             anchor, weight = None, settings.anchor_weight(len(tgt.faces) == 0)
             if weight > 0:
@@ -135,54 +140,57 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         # benchmarks/scan_robustness.py, for 2.5 s more)
         report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
         deformed = refitted
-    _score_orientation(report["spectral"], src, tgt, correspondence, network_map)
+    _score_orientation(report["spectral"], sense, correspondence, network_map)
     seconds["fit"] = time.perf_counter() - clock
-    return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds)
+    return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds,
+                        transforms if fit else None)
 
 
-SPECTRAL_FULL_RESOLUTION = 20_000  # above this many vertices, the spectral refinement runs on the decimations
-SPECTRAL_CONNECTED = 0.5  # the refinement needs one piece holding this share of the decimated vertices (not a soup)
 SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)
 # The refit starts from the network's transforms, near the goals: 5 alternations fit as well as 10 or 20 (3.52,
 # 3.51, 3.51 cm on 20 held-out synthetic pairs, benchmarks/route_constants.py) in half the time (0.15 s a pair)
 FIT_ITERATIONS = 5
 
 
+def pair_spectra(src: PreparedShape, tgt: PreparedShape, k: int, samples: int
+                 ) -> tuple[ShapeSpectrum, ShapeSpectrum]:
+    """Both shapes' `ShapeSpectrum`. A point cloud's Laplacian differs from a mesh's: when either is one, both
+    take the point-cloud operator, so that the two bases are eigenfunctions of the same kind of operator and
+    the functional map can be diagonal."""
+    point_cloud = len(src.decimation.faces) == 0 or len(tgt.decimation.faces) == 0
+    return (shape_spectrum(src, k, samples, point_cloud=point_cloud, role="source"),
+            shape_spectrum(tgt, k, samples, point_cloud=point_cloud, role="target"))
+
+
 def refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, settings: SpectralSettings, *,
                       both_ways: bool = True, source_rows: np.ndarray | None = None,
-                      bases: tuple | None = None, samples: tuple | None = None) -> tuple[SpectralMap, dict]:
+                      spectra: tuple[ShapeSpectrum, ShapeSpectrum] | None = None) -> tuple[SpectralMap, dict]:
     """ZoomOut seeded by the deformation's target -> source map and anchored to the deformed source, on bases
     of the decimated meshes read at full resolution (or, for inputs above SPECTRAL_FULL_RESOLUTION vertices,
     between the decimated meshes, and then `source_rows` is ignored); what the report says about it. Positions
-    in the network's frame."""
-    for role, shape in (("source", src), ("target", tgt)):
-        share = largest_component_share(shape.decimation.faces, len(shape.decimation.verts))
-        if share < SPECTRAL_CONNECTED:
-            raise ValueError(f"spectral refinement failed: the {role} is not one connected surface (its largest "
-                             f"piece holds {100 * share:.1f}% of the decimated vertices)")
+    in the network's frame. `spectra`: both shapes' (`pair_spectra`), computed here when not given."""
+    if spectra is None:
+        spectra = pair_spectra(src, tgt, settings.k, settings.samples)
+    s_spec, t_spec = spectra
+    k = int(min(settings.k, s_spec.coarse.shape[1], t_spec.coarse.shape[1]))
     seed = cKDTree(deformed).query(tgt.verts)[1].astype(np.int64)
-    full = max(len(src.verts), len(tgt.verts)) <= SPECTRAL_FULL_RESOLUTION
-    s_dec, t_dec = src.decimation, tgt.decimation
-    if len(s_dec.faces) == 0 or len(t_dec.faces) == 0:
-        # A point cloud's Laplacian differs from a mesh's: both shapes take the point-cloud operator, so that
-        # the two bases are eigenfunctions of the same kind of operator and the functional map can be diagonal.
-        empty = np.zeros((0, 3), dtype=np.int64)
-        s_dec, t_dec = s_dec._replace(faces=empty), t_dec._replace(faces=empty)
     weight = settings.anchor_weight(len(tgt.faces) == 0)
-    zoomout = {"k": settings.k, "samples": settings.samples if samples is None else samples,
-               "step": SPECTRAL_STEP, "anchor": deformed if weight > 0 else None,
+    zoomout = {"k": k, "step": SPECTRAL_STEP, "anchor": deformed if weight > 0 else None,
                "anchor_weight": weight or ANCHOR_WEIGHT}
+    full = s_spec.full is not None and t_spec.full is not None
     try:
         if full:
-            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed,
-                                            source_coarse=(s_dec.verts, s_dec.faces),
-                                            target_coarse=(t_dec.verts, t_dec.faces), both_ways=both_ways,
-                                            source_rows=source_rows, bases=bases, **zoomout)
+            refined = refine_map_spectrally(src.verts, src.faces, tgt.verts, tgt.faces, seed, both_ways=both_ways,
+                                            source_rows=source_rows, bases=(s_spec.full[:, :k], t_spec.full[:, :k]),
+                                            samples=(s_spec.samples, t_spec.samples), **zoomout)
         else:
+            s_dec, t_dec = src.decimation, tgt.decimation
+            empty = np.zeros((0, 3), dtype=np.int64)
             refined = refine_map_through_decimation(
-                src.verts, (s_dec.verts, s_dec.faces, s_dec.vertex_map), tgt.verts,
-                (t_dec.verts, t_dec.faces, t_dec.vertex_map), seed, **zoomout)
-    except (ValueError, RuntimeError) as err:  # eigsh on a degenerate or disconnected shape
+                src.verts, (s_dec.verts, empty if s_spec.point_cloud else s_dec.faces, s_dec.vertex_map), tgt.verts,
+                (t_dec.verts, empty if t_spec.point_cloud else t_dec.faces, t_dec.vertex_map), seed,
+                samples=settings.samples, bases=(s_spec.coarse[:, :k], t_spec.coarse[:, :k]), **zoomout)
+    except (ValueError, RuntimeError) as err:  # a degenerate shape
         raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
     info = {"k": int(refined.fmap.shape[0]), "samples": settings.samples, "step": SPECTRAL_STEP,
             "anchor_weight": weight,
@@ -192,20 +200,68 @@ def refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarr
     return refined, info
 
 
-def _score_orientation(info: dict, src: PreparedShape, tgt: PreparedShape, final_map: np.ndarray,
-                       network_map: np.ndarray) -> None:
+# ZoomOut can settle on the mirror image of its seed (a left-right symmetric body has two near-isometric maps,
+# and the anchor only leans towards the seed's). A refined map that reverses the surface's orientation where its
+# seed kept it is refined again with the anchor weighed SENSE_FACTORS times more, and the first that keeps the
+# orientation is kept (else the one that keeps it best).
+SENSE_FACTORS = (2.0, 4.0)
+
+
+class _SenseScore:
+    """The orientation score (`ud2e.mesh.map_orientation`) of maps onto a target mesh, read on the source's
+    decimation (its patches made once, each decimated vertex mapped as its representative full vertex is);
+    None onto a point cloud or a source without a reading."""
+
+    def __init__(self, src: PreparedShape, tgt: PreparedShape, spectrum: ShapeSpectrum) -> None:
+        self.src, self.tgt, self.reading = src, tgt, spectrum.reading
+        self.usable = len(tgt.faces) > 0 and spectrum.reading is not None
+        self.rows = representative_rows(src)
+        self.normals = target_normals(tgt.verts, tgt.faces) if self.usable else None
+
+    def __call__(self, source_to_target: np.ndarray) -> float | None:
+        """The score of a map given at every full-resolution source vertex, or at `rows` only."""
+        if not self.usable:
+            return None
+        at = source_to_target if len(source_to_target) == len(self.rows) else source_to_target[self.rows]
+        dec = self.src.decimation
+        return orientation_score(dec.verts, dec.faces, self.tgt.verts, self.tgt.faces, at, reading=self.reading,
+                                 normals=self.normals)
+
+
+def _refine_keeping_sense(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, settings: SpectralSettings,
+                          seed_map: np.ndarray, sense: _SenseScore, **kwargs) -> tuple[SpectralMap, dict]:
+    """`refine_spectrally`, refined again with a heavier anchor when it flips the seed's orientation (see
+    SENSE_FACTORS); the report's "keeps_sense" section says what happened (absent onto a point cloud)."""
+    refined, info = refine_spectrally(src, tgt, deformed, settings, **kwargs)
+    if not sense.usable:
+        return refined, info
+    seed, first = sense(seed_map), sense(refined.source_to_target)
+    record = {"seed_orientation": seed, "refined_orientation": first, "anchor_weights_tried": []}
+    info["keeps_sense"] = record
+    weight = settings.anchor_weight(False)
+    if first >= 0.0 or seed < 0.0 or weight == 0:  # kept, nothing to keep, or plain ZoomOut asked for
+        return refined, info
+    best, best_score, best_info = refined, first, info
+    for factor in SENSE_FACTORS:
+        heavier = settings._replace(anchor=weight * factor)
+        again, again_info = refine_spectrally(src, tgt, deformed, heavier, **kwargs)
+        value = sense(again.source_to_target)
+        record["anchor_weights_tried"].append({"anchor_weight": weight * factor, "orientation": value})
+        if value > best_score:
+            best, best_score, best_info = again, value, again_info
+        if value >= 0.0:
+            break
+    best_info["keeps_sense"] = record
+    record["kept_anchor_weight"] = best_info["anchor_weight"]
+    return best, best_info
+
+
+def _score_orientation(info: dict, sense: _SenseScore, final_map: np.ndarray, network_map: np.ndarray) -> None:
     """Put the orientation scores of the final and of the network's map into the spectral report `info`."""
-    info["orientation_score"] = info["network_orientation_score"] = None
-    if len(tgt.faces):
-        verts, faces, rows = src.verts, src.faces, slice(None)
-        if len(src.verts) > SPECTRAL_FULL_RESOLUTION:
-            # a dense source's tiny triangles fold under any map's small-scale noise: score the decimated
-            # source's triangles, each vertex mapped as its representative full vertex is
-            verts, faces, rows = src.decimation.verts, src.decimation.faces, representative_rows(src)
-        info["orientation_score"] = orientation_score(verts, faces, tgt.verts, tgt.faces, final_map[rows])
-        info["network_orientation_score"] = orientation_score(verts, faces, tgt.verts, tgt.faces, network_map[rows])
-    info["orientation_note"] = ("area-weighted share of source triangles whose image keeps the surface's "
-                                "orientation minus the share reversed: +1 for a correct map, -1 for a mirrored one")
+    info["orientation_score"], info["network_orientation_score"] = sense(final_map), sense(network_map)
+    info["orientation_note"] = ("the share of coarse source triangles (between geodesic patches of the source's "
+                                "decimation) whose image keeps the surface's orientation minus the share "
+                                "reversed: +1 for a correct map, -1 for a mirrored one (ud2e.mesh.map_orientation)")
 
 
 def representative_rows(src: PreparedShape) -> np.ndarray:
@@ -214,10 +270,11 @@ def representative_rows(src: PreparedShape) -> np.ndarray:
 
 
 def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, at_rows: np.ndarray,
-                rows: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, dict]:
+                rows: np.ndarray, tgt_scale: float) -> tuple[np.ndarray, NodeTransforms, dict]:
     """The node transforms refitted (from the network's) so that every decimated source vertex reaches the
     target vertex the refined map gives its representative `rows` (`at_rows`; `ud2e.deform.fit`); the
-    full-resolution source they deform (the network's frame) and the ARAP residuals, in the target's units."""
+    full-resolution source they deform (the network's frame), the fitted transforms and the ARAP residuals, in
+    the target's units."""
     p = src.prepared
     # Each decimated vertex goes where the map sends its representative, plus the offset between the two (QEM
     # moves the vertices it keeps), so that a map onto an identical copy asks for no motion.
@@ -227,7 +284,7 @@ def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransfor
     with torch.no_grad():
         refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
     info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale}
-    return refitted.numpy().astype(np.float64), info
+    return refitted.numpy().astype(np.float64), fitted.transforms, info
 
 
 def _map_gaps(network: np.ndarray, refitted: np.ndarray, mapped: np.ndarray, tgt_scale: float) -> dict:
@@ -246,5 +303,6 @@ def _orientation_warnings(info: dict) -> list[str]:
     if score is None or score >= ORIENTATION_DOUBT:
         return []
     return [f"the map may be wrong: it keeps the surface's orientation poorly (score {score:+.2f}, below "
-            f"{ORIENTATION_DOUBT}, where {DOUBT_CAUGHT}% of wrong and {DOUBT_FALSE}% of right maps of synthetic "
-            f"bodies lie): look at match.png for swapped limbs, a mirrored map or a target turned away from +Z"]
+            f"{ORIENTATION_DOUBT}, where {DOUBT_CAUGHT[0]} of {DOUBT_CAUGHT[1]} wrong and {DOUBT_FALSE[0]} of "
+            f"{DOUBT_FALSE[1]} right maps of synthetic bodies in hard poses lie): look at match.png for swapped "
+            "limbs or a mirrored map"]

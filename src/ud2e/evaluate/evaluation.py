@@ -33,11 +33,9 @@ from ud2e.config import GeometryConfig, RunConfig
 from ud2e.core.adapt import adapt_network
 from ud2e.core.inference import PreparedShape, full_resolution_source_anchors, predict_pair, prepare_shape
 from ud2e.core.metrics import chamfer_error, deformation_error, nearest_target_vertex, projection_error
-from ud2e.core.route import SpectralSettings, refine_route
 from ud2e.data.pairs import faust_pairs, sample_pairs
 from ud2e.data.shape import correspondence_pairs
 from ud2e.deform.assignment import Anchors
-from ud2e.deform.embedded import NodeTransforms
 from ud2e.mesh.geodesic import METHOD_NOTES, GeodesicSolver, mesh_area
 from ud2e.nn.model import UD2ENet
 
@@ -66,12 +64,15 @@ class EvaluationOptions:
         adapt_steps: also evaluate the model fine-tuned on each pair for this many steps (`ud2e.core.adapt`, what
             `ud2e match --adapt` does), as the method "adapted" (0: not evaluated).
         adapt_lr: the learning rate of that fine-tuning.
-        spectral_k: also evaluate `ud2e match`'s default route with K eigenfunctions (`ud2e.core.route.refine_route`:
-            anchored ZoomOut, the deformation refitted to the map) as the method "default_route" (0: not
-            evaluated); its geodesic error is that of its own map, not of the deformation's nearest vertices.
-        frame: "given": the shapes are taken in the dataset's frame (the published protocols' aligned shapes);
-            "estimate": each shape is first turned into the network's frame by the bundled frame estimator
-            (`ud2e.core.frame_estimator`), as `ud2e match` does by default (errors do not depend on the frame).
+        spectral_k: also evaluate `ud2e match`'s default route with K eigenfunctions (`Matcher.match`: its
+            candidates and judge, anchored ZoomOut, the deformation refitted to the map) as the method
+            "default_route" (0: not evaluated); its geodesic error is that of its own map, not of the
+            deformation's nearest vertices.
+        frame: "estimate" (the default, as `ud2e match`): each shape is first turned into the network's frame by
+            the bundled frame estimator (`ud2e.core.frame_estimator`), and the default route estimates frames
+            as `ud2e match` does; "given": the shapes are taken in the dataset's frame (the published
+            protocols' aligned shapes) and the default route runs with `--frame given` (errors do not depend
+            on the frame either way).
     """
 
     pairs: str = "all"
@@ -84,7 +85,7 @@ class EvaluationOptions:
     adapt_steps: int = 0
     adapt_lr: float = 1e-3
     spectral_k: int = 0
-    frame: str = "given"
+    frame: str = "estimate"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad option."""
@@ -180,6 +181,7 @@ class _ShapeCache:
         verts, dec = shape.verts * self.scale, shape.decimated
         if dec is not None and self.scale != 1.0:
             dec = type(dec)(verts=np.asarray(dec.verts) * self.scale, faces=dec.faces, vertex_map=dec.vertex_map)
+        raw, rotation = np.asarray(verts, dtype=np.float64), np.eye(3)
         if self._estimator is not None:  # errors are distances: the same in any frame
             rotation = self._estimator.estimate(np.asarray(verts, dtype=np.float64), np.asarray(shape.faces)).rotation
             verts = (np.asarray(verts, dtype=np.float64) @ rotation.T).astype(np.asarray(verts).dtype)
@@ -189,7 +191,8 @@ class _ShapeCache:
         gen = torch.Generator().manual_seed(int(self.seed) * 1_000_003 + int(i))
         prepared = prepare_shape(verts, shape.faces, self.geometry,
                                  network_prepare=UD2ENet.prepare, generator=gen, decimation=dec)
-        item = {"shape": shape, "prepared": prepared, "anchors": None, "solver": None}
+        item = {"shape": shape, "prepared": prepared, "anchors": None, "solver": None, "metres": raw,
+                "rotation": rotation}
         self._items[i] = item
         if len(self._items) > self.capacity:
             self._items.popitem(last=False)
@@ -261,8 +264,10 @@ def methods_of(adapt_steps: int, spectral_k: int = 0) -> tuple[str, ...]:
 def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict,
              options: EvaluationOptions) -> tuple[dict, dict]:
     """Full-resolution deformed source of every method for one (source, target) cache entry pair, and the maps
-    of the methods that have their own (not the nearest vertex of their deformed source)."""
-    model_deformed, transforms = predict_pair(model, a["prepared"], b["prepared"], a["anchors"], self_reference=True)
+    of the methods that have their own (not the nearest vertex of their deformed source). The default route is
+    `ud2e match`'s (`Matcher.match`: frames x seeds, the judge) on the shapes as the dataset gives them (metres),
+    in `options.frame`."""
+    model_deformed, _ = predict_pair(model, a["prepared"], b["prepared"], a["anchors"], self_reference=True)
     deformed = {"identity": identity_deformed(a["prepared"], b["prepared"]), "model": model_deformed}
     maps = {}
     if options.adapt_steps:
@@ -272,10 +277,16 @@ def _predict(model: UD2ENet, config: RunConfig, a: dict, b: dict,
         deformed["adapted"] = predict_pair(adapted.model, a["prepared"], b["prepared"], a["anchors"])[0]  # fitted
         # to this pair, the copy's prediction of the source onto itself means nothing: no self-reference
     if options.spectral_k:
-        transforms = NodeTransforms(*(t.detach().cpu() for t in transforms))
-        route = refine_route(a["prepared"], b["prepared"], model_deformed, transforms,
-                             SpectralSettings(k=options.spectral_k))
-        deformed["default_route"], maps["default_route"] = route.deformed, route.correspondence
+        from ud2e.match.matcher import Matcher
+        from ud2e.match.options import MatchOptions
+
+        matcher = Matcher(model, config, device=next(model.parameters()).device)
+        result = matcher.match((a["metres"], a["shape"].faces), (b["metres"], b["shape"].faces),
+                               MatchOptions(picture=False, units="m", frame=options.frame,
+                                            spectral_k=options.spectral_k))
+        # in the frame the other methods' errors are read in (the same distances)
+        deformed["default_route"] = result.deformed @ b["rotation"].T
+        maps["default_route"] = result.correspondence
     return deformed, maps
 
 

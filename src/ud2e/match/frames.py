@@ -24,7 +24,8 @@ import numpy as np
 
 from ud2e.mesh.principal_axes import rotation_angle
 
-__all__ = ["CLOSE_RIVAL", "FRAME_DOUBT", "FRAME_SURE", "FrameCandidate", "best_try", "frame_candidates"]
+__all__ = ["CLOSE_RIVAL", "FRAME_DOUBT", "FRAME_SURE", "FrameCandidate", "best_try", "frame_candidates",
+           "frame_variants"]
 
 FRAME_SURE = 0.9  # an estimate at least this confident is used alone
 FRAME_DOUBT = 0.5  # with nothing to judge candidates by, an estimate below this keeps the given frame
@@ -64,6 +65,37 @@ def frame_candidates(estimate, given: np.ndarray, *, judged: bool) -> list[Frame
         if len(chosen) == FRAME_CANDIDATES:
             break
         if all(rotation_angle(candidate.rotation, c.rotation) >= SAME_FRAME_DEGREES for c in chosen):
+            chosen.append(candidate)
+    return chosen
+
+
+HALF_TURN = np.diag([-1.0, 1.0, -1.0])  # 180 degrees about the network's up (+Y): front and back swapped
+UPSIDE_DOWN = np.diag([-1.0, -1.0, 1.0])  # 180 degrees about its facing axis (+Z): head and feet swapped
+FRAME_VARIANTS = 5  # at most this many frames per input are candidates of `ud2e.match.candidates`
+
+
+def frame_variants(estimate, given: np.ndarray, *, up_given: bool = False) -> list[FrameCandidate]:
+    """Every frame an input is a candidate in, most trusted first: the estimate, its alternatives, its half-turn
+    about the up axis, its upside-down flip about the facing axis (not when the up axis is given) and the given
+    frame, none within SAME_FRAME_DEGREES of an earlier one, at most FRAME_VARIANTS. The two turns are the
+    wrong frames that near-symmetric silhouettes get confidently (a body with both arms raised, estimated upside
+    down at 0.96), so they are candidates whatever the confidence.
+
+    Args:
+        estimate: the input's `FrameEstimate`.
+        given: (3, 3) the rotation its up axis names.
+        up_given: the estimate was constrained to a given up axis (only turns about it are candidates).
+    """
+    pool = [FrameCandidate("estimate", estimate.rotation, estimate.confidence)]
+    pool += [FrameCandidate(f"alternative {n}", rot, conf) for n, (rot, conf) in enumerate(estimate.alternatives, 1)]
+    pool.append(FrameCandidate("half-turn", HALF_TURN @ estimate.rotation, None))
+    if not up_given:
+        pool.append(FrameCandidate("upside down", UPSIDE_DOWN @ estimate.rotation, None))
+    pool.append(FrameCandidate("given", given, None))
+    chosen: list[FrameCandidate] = []
+    for candidate in pool:
+        if len(chosen) < FRAME_VARIANTS and all(
+                rotation_angle(candidate.rotation, c.rotation) >= SAME_FRAME_DEGREES for c in chosen):
             chosen.append(candidate)
     return chosen
 

@@ -41,14 +41,18 @@ from ud2e.config import RunConfig
 from ud2e.core.adapt import adapt_network
 from ud2e.core.checkpoint import load_model
 from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_resolution_source_anchors, predict_transforms,
-                                 prepare_shape)
-from ud2e.core.route import RouteOutcome, refine_route, refine_spectrally, representative_rows
+                                 prepare_shape, rotate_prepared, self_referenced)
+from ud2e.core.route import RouteOutcome, pair_spectra, refine_route, refine_spectrally, representative_rows
+from ud2e.core.spectrum import ShapeSpectrum, shape_spectrum
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, SAME_FRAME_DEGREES, FrameCandidate, best_try,
-                               frame_candidates)
+from ud2e.match.candidates import (SCREEN_K, SHORTLIST_MARGIN, Candidate, Screen, frame_prior, judge_score, screen,
+                                   screen_score, shortlist)
+from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, SAME_FRAME_DEGREES, FrameCandidate, frame_candidates,
+                               frame_variants)
 from ud2e.match.maps import carry_attributes
 from ud2e.match.options import MatchOptions
+from ud2e.match.shape_cache import ShapeCache, content_key
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh
@@ -67,11 +71,12 @@ DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this
 WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
 
 
+DOUBT = "the map may be wrong"  # how every doubt about a kept map begins
 FRAME_DOUBT_MEASURED = ("600 estimates of held-out synthetic bodies in random rotations, 18 of the 21 more than 45 "
                         "degrees off and 3.3% of the others fall below it")
 
 
-@dataclass
+@dataclass(eq=False)
 class _Try:
     """The pair matched in one choice of frames (before the outputs return to the target's frame)."""
 
@@ -168,6 +173,7 @@ class Matcher:
         self.checkpoint = checkpoint
         self._templates: dict[tuple, tuple[Mesh, PreparedShape, float, list[str]]] = {}
         self._frame_estimator = None  # loaded on the first --frame estimate
+        self._cache = ShapeCache()  # each input's own work, for the next pairs that share it
 
     @classmethod
     def from_checkpoint(
@@ -207,14 +213,18 @@ class Matcher:
             raise ValueError(f"cannot prepare the {role} {kind} for the network: {str(err).splitlines()[0]}") from None
 
     def _deform(
-        self, moving: PreparedShape, fixed: PreparedShape, options: MatchOptions, timings: dict[str, float]
+        self, moving: PreparedShape, fixed: PreparedShape, options: MatchOptions, timings: dict[str, float], *,
+        prediction: NodeTransforms | None = None,
     ) -> tuple[np.ndarray, dict, NodeTransforms]:
         """Full-resolution `moving` deformed onto `fixed` (working units, fixed's frame), per-stage Chamfers and
-        the final node transforms."""
+        the final node transforms; `prediction`: the network's (self-referenced) transforms, made before."""
         clock = time.perf_counter()
         src, tgt = moving.prepared.to(self.device), fixed.prepared.to(self.device)
         with torch.no_grad():
-            transforms = predict_transforms(self.model, src.inputs, tgt.inputs, self_reference=True)
+            if prediction is None:
+                transforms = predict_transforms(self.model, src.inputs, tgt.inputs, self_reference=True)
+            else:
+                transforms = NodeTransforms(prediction.rot.to(self.device), prediction.trans.to(self.device))
             centred = float(alignment_chamfer(src.verts, tgt.verts, partial=options.partial))
             predicted = self._chamfer(src, tgt, transforms, options.partial)
         stages = {"network": {"chamfer_before": centred, "chamfer_after": predicted}}
@@ -294,15 +304,6 @@ class Matcher:
             timings["prepare"] += time.perf_counter() - clock
         return self._templates[key]
 
-    def _frame_candidates(self, mesh: Mesh, given: np.ndarray, mode: str, judged: bool):
-        """The frames to try for one input under `MatchOptions.frame` (`ud2e.match.frames`) and its estimate.
-        "estimate-turn" keeps the up axis of `given` and estimates only the turn about it."""
-        if mode == "given":
-            return [FrameCandidate("given", given, None)], None
-        up = given[1] if mode == "estimate-turn" else None  # the input direction `given` sends to +Y
-        estimate = self._estimate_frame(mesh, up)
-        return frame_candidates(estimate, given, judged=judged), estimate
-
     def _estimate_frame(self, mesh: Mesh, up: np.ndarray | None = None):
         """The bundled frame estimator's `FrameEstimate` of an input (loaded on first use)."""
         if self._frame_estimator is None:
@@ -374,13 +375,12 @@ class Matcher:
                           spectral_k=min(TURN_SCORE_K, options.spectral_k), spectral_samples=TURN_SCORE_SAMPLES)
         spare = dict.fromkeys(("network", "adapt", "latent", "refine", "deformation"), 0.0)
         rows = representative_rows(src)
-        bases, samples, candidates = None, None, []
+        spectra, candidates = pair_spectra(src, tgt, scoring.spectral_k, scoring.spectral_samples), []
         for turn in np.arange(turns) * 360.0 / turns:
             turned, _ = self._turn(tgt, tgt_mesh, float(turn), np.eye(3), options)
             deformed, _, _ = self._deform(src, turned, scoring, spare)
             refined, _ = refine_spectrally(src, turned, deformed, scoring.spectral, both_ways=False, source_rows=rows,
-                                            bases=bases, samples=samples)
-            bases, samples = refined.bases, refined.samples
+                                            spectra=spectra)
             at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
             score = orientation_score(src.decimation.verts, src.decimation.faces, turned.verts, turned.faces, at_rows)
             candidates.append((float(turn), score))
@@ -472,35 +472,36 @@ class Matcher:
         return deformed, stages, route, list(warnings), info
 
     @staticmethod
-    def _frame_warnings(maps: list[np.ndarray | None], residuals: list[float], kept: int, rival: int | None,
-                        labels: list[tuple[str, str]], names: tuple[str, str], src_estimate, tgt_estimate,
-                        target: np.ndarray) -> list[str]:
-        """A frame estimate left unused without a route to judge by, and a kept try with a close rival whose
-        map differs (front and back may be swapped). `maps`: each try's route map (None without a route),
-        `residuals` their ARAP residuals, `target` the target's vertices as given."""
+    def _unused_estimate_warnings(labels: tuple[str, str], names: tuple[str, str], src_estimate,
+                                  tgt_estimate) -> list[str]:
+        """An estimate left unused (its given frame kept) where no route judges frames."""
         warnings = []
-        if len(maps) == 1:
-            for role, name, estimate, label in (("source", names[0], src_estimate, labels[0][0]),
-                                                ("target", names[1], tgt_estimate, labels[0][1])):
-                if estimate is not None and label == "given":
-                    warnings.append(f"{role} {name}: its estimated frame is uncertain (confidence "
-                                    f"{estimate.confidence:.2f} < {FRAME_DOUBT}), so its given frame (--up-axis) is "
-                                    f"kept: on {FRAME_DOUBT_MEASURED}")
-            return warnings
-        if rival is None or maps[kept] is None or maps[rival] is None:
-            return warnings
-        if _maps_apart(target, maps[kept], maps[rival]) > MAPS_APART:
-            warnings.append(
-                f"the frame of the pair is uncertain: the kept frames ({labels[kept][0]} for the source, "
-                f"{labels[kept][1]} for the target) fit only {residuals[rival] / residuals[kept]:.2f}x better than "
-                f"({labels[rival][0]}, {labels[rival][1]}), whose map differs (front and back may be swapped); "
-                "look at match.png, or pass --frame given with --up-axis")
+        for role, name, estimate, label in (("source", names[0], src_estimate, labels[0]),
+                                            ("target", names[1], tgt_estimate, labels[1])):
+            if estimate is not None and label == "given":
+                warnings.append(f"{role} {name}: its estimated frame is uncertain (confidence "
+                                f"{estimate.confidence:.2f} < {FRAME_DOUBT}), so its given frame (--up-axis) is "
+                                f"kept: on {FRAME_DOUBT_MEASURED}")
         return warnings
+
+    @staticmethod
+    def _rival_warnings(kept: Candidate, rival: Candidate | None, scores: tuple[float, float],
+                        maps: tuple[np.ndarray | None, np.ndarray | None], target: np.ndarray) -> list[str]:
+        """A kept candidate with a close rival (judge scores within JUDGE_MARGIN) whose map differs: which of two
+        different maps is right is a guess. `target`: the target's vertices as given."""
+        if rival is None or maps[0] is None or maps[1] is None or _maps_apart(target, *maps) <= MAPS_APART:
+            return []
+        return [f"{DOUBT}: two candidates score almost the same ({kept.label}: {scores[0]:.2f}, kept; "
+                f"{rival.label}: {scores[1]:.2f}) and their maps differ (left and right or front and back may "
+                "be swapped): look at match.png, or give the frames (--frame given, --up-axis)"]
 
     # ------------------------------------------------------------------------------------------ public
 
     def match(self, source: MeshInput, target: MeshInput, options: MatchOptions | None = None) -> MatchResult:
         """Match one pair; nothing is written.
+
+        The stages, in order: the inputs, the candidates (frames x seeds, `ud2e.match.candidates`) and their
+        tries, the judge, the check of given frames, the result in the target's frame, the report.
 
         Args:
             source: the source: a mesh file, a `trimesh.Trimesh` or (verts, faces) arrays (must have faces).
@@ -516,116 +517,400 @@ class Matcher:
         """
         options = MatchOptions() if options is None else options
         timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation",
-                                 "spectral", "fit"), 0.0)
+                                 "screen", "spectral", "fit"), 0.0)
+        pair = self._inputs(source, target, options, timings)
+        tried = self._judged_tries(pair, options, timings) if _judged(options) else None
+        if tried is None:  # no route to judge by, or no eigenbasis to screen with
+            tried = self._single_try(pair, options, timings)
+        given_warnings, given_check = self._given_frame_checks(
+            (pair.src_mesh, pair.tgt_mesh), tried.best, (pair.src_scale, pair.tgt_scale), pair.names, options, timings)
+        deformed, correspondence, refined_t2s, chamfer, route_warnings = _result_in_target_frame(pair, tried.best,
+                                                                                               options)
+        warnings = [*pair.warnings, *tried.best.warnings, *tried.warnings, *given_warnings, *route_warnings]
+        report = _report(pair, tried, options, chamfer, correspondence, given_check, timings, warnings, self)
+        return MatchResult(pair.src_mesh, pair.tgt_mesh, deformed, correspondence, report, refined_t2s)
+
+    # ------------------------------------------------------------------------------------------ match stages
+
+    def _inputs(self, source: MeshInput, target: MeshInput, options: MatchOptions, timings: dict) -> _Pair:
+        """The validated inputs, their unit scales and their frame estimates."""
         clock = time.perf_counter()
         src_in = load_input(source, "source", allow_point_cloud=False)
         tgt_in = load_input(target, "target", allow_point_cloud=True)
-        src_mesh, tgt_mesh = src_in.mesh, tgt_in.mesh
-        warnings = [*src_in.warnings, *tgt_in.warnings]
         timings["load"] += time.perf_counter() - clock
-
         clock = time.perf_counter()
-        src_scale, tgt_scale = input_scale(src_mesh.verts, options.units), input_scale(tgt_mesh.verts, options.units)
-        judged = options.template is None and options.spectral_k > 0  # tries are judged by the route's refit
-        src_frames, src_estimate = self._frame_candidates(src_mesh, up_axis_rotation(options.source_up),
-                                                          options.frame_mode("source"), judged)
-        tgt_frames, tgt_estimate = self._frame_candidates(tgt_mesh, up_axis_rotation(options.target_up),
-                                                          options.frame_mode("target"), judged)
+        estimates, keys = [], (content_key(src_in.mesh), content_key(tgt_in.mesh))
+        for role, loaded, key in (("source", src_in, keys[0]), ("target", tgt_in, keys[1])):
+            mode = options.frame_mode(role)
+            given = up_axis_rotation(options.source_up if role == "source" else options.target_up)
+            up = given[1] if mode == "estimate-turn" else None
+            estimates.append(None if mode == "given" else self._cache.get(
+                (key, "estimate", None if up is None else tuple(np.round(up, 9))),
+                lambda mesh=loaded.mesh, up=up: self._estimate_frame(mesh, up)))
         timings["prepare"] += time.perf_counter() - clock
-        names = (src_in.name, tgt_in.name)
+        scales = input_scale(src_in.mesh.verts, options.units), input_scale(tgt_in.mesh.verts, options.units)
+        warnings = [*src_in.warnings, *tgt_in.warnings, *_size_warnings((src_in.mesh, tgt_in.mesh), scales, options)]
+        return _Pair(src_in.mesh, tgt_in.mesh, (src_in.name, tgt_in.name),
+                     None if src_in.path is None else src_in.path.suffix.lower(), *scales, tuple(estimates),
+                     warnings, keys)
 
-        # The target's candidates with the source's first frame, then the source's with the target's winner.
-        tries = [self._try(src_mesh, tgt_mesh, s, t, src_scale, tgt_scale, names, options, timings)
-                 for s, t in [(src_frames[0], t) for t in tgt_frames]]
-        labels = [(src_frames[0].label, t.label) for t in tgt_frames]
-        kept, rival = best_try([t.residual for t in tries])
-        chosen_target = tgt_frames[kept]
-        for s in src_frames[1:]:
-            tries.append(self._try(src_mesh, tgt_mesh, s, chosen_target, src_scale, tgt_scale, names, options,
-                                   timings))
-            labels.append((s.label, chosen_target.label))
-        if len(src_frames) > 1:
-            kept, rival = best_try([t.residual for t in tries])
-        best = tries[kept]
-        tgt_rot, src_verts, src, tgt = best.tgt_rot, best.src_verts, best.src, best.tgt
-        deformed, stages, stage_scales, route = best.deformed, best.stages, best.stage_scales, best.route
-        maps = [None if t.route is None else t.route.correspondence for t in tries]
-        warnings += best.warnings + self._frame_warnings(maps, [t.residual for t in tries], kept, rival, labels,
-                                                          names, src_estimate, tgt_estimate, tgt_mesh.verts)
-        given_warnings, given_check = self._given_frame_checks(
-            (src_mesh, tgt_mesh), best, (src_scale, tgt_scale), names, options, timings)
-        warnings += given_warnings
-        report = {"format": REPORT_FORMAT, "source": src_in.name, "target": tgt_in.name,
-                  "source_format": None if src_in.path is None else src_in.path.suffix.lower(), **best.report}
-        frame_report = {"source_up_axis": options.source_up, "target_up_axis": options.target_up,
-                        "network": "metres, Y up, facing +Z", "option": options.frame,
-                        "source_mode": options.frame_mode("source"), "target_mode": options.frame_mode("target"),
-                        "source_rotation": np.round(best.src_rot, 6).tolist(),
-                        "target_rotation": np.round(best.tgt_rot, 6).tolist(),
-                        "rotation_note": "each input's rotation into the network's frame: verts @ R.T"}
-        for role, estimate in (("source", src_estimate), ("target", tgt_estimate)):
-            if estimate is not None:
-                used = labels[kept][0 if role == "source" else 1]
-                frame_report[f"{role}_estimate"] = {**estimate.to_report(), "used": used == "estimate",
-                                                    "frame_used": used}
-        if given_check:
-            frame_report["given_check"] = given_check
-            frame_report["given_check_note"] = (
-                f"--frame given: when an input's estimated frame (confidence at least {FRAME_DOUBT}) lies "
-                f"{SAME_FRAME_DEGREES:g} degrees or more from its given one, the pair is matched once more with "
-                f"every such input in its estimated frame; a map there more than {MAPS_APART} of the target's size "
-                "apart (mean) from the kept one doubts it when its ARAP residual is lower or its estimates are at "
-                f"least {FRAME_SURE} sure")
-        if len(tries) > 1:
-            frame_report["tries"] = [{"source": a, "target": b, "arap_residual": t.residual, "kept": i == kept}
-                                     for i, ((a, b), t) in enumerate(zip(labels, tries))]
-            frame_report["tries_note"] = (f"an estimate below confidence {FRAME_SURE} is tried with its alternatives "
-                                          "and the given frame; the try whose deformation, refitted to the route's "
-                                          "map, has the lowest ARAP residual is kept (ud2e.match.frames)")
-        if route is None:
-            correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
+    def _single_try(self, pair: _Pair, options: MatchOptions, timings: dict) -> _Tried:
+        """The pair in one frame per input, one seed (the network's): the route, when there is one, cannot judge
+        candidates (network only, a template, --turns) or found no eigenbasis to screen them with."""
+        frames = []
+        for role, estimate in zip(("source", "target"), pair.estimates):
+            given = up_axis_rotation(options.source_up if role == "source" else options.target_up)
+            frames.append([FrameCandidate("given", given, None)] if estimate is None
+                          else frame_candidates(estimate, given, judged=False))
+        best = self._try(pair.src_mesh, pair.tgt_mesh, frames[0][0], frames[1][0], pair.src_scale, pair.tgt_scale,
+                         pair.names, options, timings)
+        warnings = self._unused_estimate_warnings((frames[0][0].label, frames[1][0].label), pair.names,
+                                                  *pair.estimates)
+        return _Tried(best, [best], [Candidate(frames[0][0], frames[1][0], "network")], [], warnings)
+
+    def _judged_tries(self, pair: _Pair, options: MatchOptions, timings: dict) -> _Tried | None:
+        """Every candidate screened, the shortlist through the whole route, the judge's pick
+        (`ud2e.match.candidates`); None when the shapes have no eigenbasis to screen with."""
+        frames = []
+        for role, estimate in zip(("source", "target"), pair.estimates):
+            given = up_axis_rotation(options.source_up if role == "source" else options.target_up)
+            frames.append([FrameCandidate("given", given, None)] if estimate is None else
+                          frame_variants(estimate, given, up_given=options.frame_mode(role) == "estimate-turn"))
+        shapes = _FramedShapes(self, pair, options, timings)
+        clock = time.perf_counter()
+        try:
+            spectra = shapes.spectra(frames[0][0], frames[1][0])
+        except ValueError:
+            return None  # the single try's route says why
+        timings["spectral"] += time.perf_counter() - clock
+        weight = options.spectral.anchor_weight(pair.tgt_mesh.is_point_cloud)
+        screened: dict[tuple, tuple[Candidate, Screen]] = {}
+
+        def screen_all(candidates):
+            for c in candidates:
+                if c.key in screened:
+                    continue
+                src, tgt = shapes.get("source", c.source), shapes.get("target", c.target)
+                positions = self._seed_positions(c, src, tgt, shapes, timings)
+                clock = time.perf_counter()
+                screened[c.key] = (c, screen(src, tgt, positions, spectra, weight))
+                timings["screen"] += time.perf_counter() - clock
+
+        source0, target0 = frames[0][0], frames[1][0]
+        # First the network in the estimated frames and the identity in every frame of the target (the source's
+        # frame only matters to the identity relative to the target's); then the network wherever the identity
+        # screened near the best, and in the source's own variants when its estimate is unsure.
+        # with test-time stages (--adapt, --latent-steps, --refine) asked for, only the network's seed: they
+        # refine its deformation
+        probe = "network" if options.adapt_steps or options.latent_steps or options.refine_steps else "identity"
+        screen_all([Candidate(source0, target0, "network")] + [Candidate(source0, t, probe) for t in frames[1]])
+        best = max(screen_score(s, frame_prior(c)) for c, s in screened.values())
+        near = [Candidate(source0, c.target, "network") for c, s in list(screened.values())
+                if c.seed == probe and screen_score(s, frame_prior(c)) >= best - SHORTLIST_MARGIN]
+        unsure = pair.estimates[0] is not None and pair.estimates[0].confidence < FRAME_SURE
+        screen_all(near + ([Candidate(s, target0, "network") for s in frames[0][1:]] if unsure else []))
+        candidates = [c for c, _ in screened.values()]
+        priors = [frame_prior(c) for c in candidates]
+        scores = [screen_score(s, prior) for (_, s), prior in zip(screened.values(), priors)]
+        chosen = shortlist(scores)
+        tries = [self._candidate_try(candidates[i], shapes, spectra, pair, options, timings) for i in chosen]
+        residuals = [t.residual for t in tries]
+        finite = [r for r in residuals if np.isfinite(r)]
+        floor = min(finite) if finite else 1.0
+        judged = [judge_score(None if t.route is None else t.route.report.get("spectral", {}).get("orientation_score"),
+                              r / floor if np.isfinite(r) else np.inf, priors[i])
+                  for t, r, i in zip(tries, residuals, chosen)]
+        order = np.argsort(-np.asarray(judged), kind="stable")
+        kept = int(order[0])
+        tries[kept] = self._second_pass(tries[kept], candidates[chosen[kept]], spectra, pair, options, timings)
+        rival = int(order[1]) if len(order) > 1 and judged[order[1]] >= judged[kept] - JUDGE_MARGIN else None
+        warnings = []
+        if rival is not None:
+            warnings = self._rival_warnings(
+                candidates[chosen[kept]], candidates[chosen[rival]], (judged[kept], judged[rival]),
+                tuple(None if t.route is None else t.route.correspondence for t in (tries[kept], tries[rival])),
+                pair.tgt_mesh.verts)
+        report = [{**c.to_report(), "prior": round(priors[n], 6), "screen": screened[c.key][1].to_report(),
+                   "screen_score": round(scores[n], 4)} for n, c in enumerate(candidates)]
+        for t, i, value in zip(tries, chosen, judged):
+            report[i].update({"routed": True, "arap_residual": t.residual, "judge_score": round(value, 4),
+                              "orientation_score": None if t.route is None else
+                              t.route.report.get("spectral", {}).get("orientation_score")})
+        report[chosen[kept]]["kept"] = True
+        return _Tried(tries[kept], tries, [candidates[i] for i in chosen], report, warnings)
+
+    @staticmethod
+    def _second_pass(kept: _Try, candidate: Candidate, spectra, pair: _Pair, options: MatchOptions,
+                     timings: dict) -> _Try:
+        """The kept identity seed's route once more, seeded and anchored by its own refitted deformation: the
+        rigid placement is a poor anchor where the poses differ, the refit is a good one (the demo pair from the
+        identity seed: 6.85 cm after one pass, 2.15 after two; the network's seed: 2.10)."""
+        if candidate.seed != "identity" or kept.route is None or kept.route.transforms is None:
+            return kept
+        clock = time.perf_counter()
+        route = refine_route(kept.src, kept.tgt, kept.route.deformed, kept.route.transforms, options.spectral,
+                             tgt_scale=pair.tgt_scale, spectra=spectra)
+        timings["spectral"] += route.seconds["spectral"]
+        timings["fit"] += route.seconds["fit"]
+        kept.stages["source->target"]["identity"]["second_pass_seconds"] = time.perf_counter() - clock
+        kept.route = route
+        return kept
+
+    def _seed_positions(self, candidate: Candidate, src: PreparedShape, tgt: PreparedShape, shapes: _FramedShapes,
+                        timings: dict) -> np.ndarray:
+        """(V_d, 3) the decimated source where the candidate's seed puts it, in the target's (network) frame."""
+        if candidate.seed == "identity":
+            return np.asarray(src.decimation.verts, dtype=np.float64) - src.center + tgt.center
+        clock = time.perf_counter()
+        transforms = shapes.prediction(candidate, src, tgt)
+        p = src.prepared
+        with torch.no_grad():
+            moved = apply_embedded_deformation(p.verts, p.nodes, transforms.rot, transforms.trans, p.anchors)
+        timings["network"] += time.perf_counter() - clock
+        return moved.numpy().astype(np.float64) + tgt.center
+
+    def _candidate_try(self, candidate: Candidate, shapes: _FramedShapes, spectra, pair: _Pair,
+                       options: MatchOptions, timings: dict) -> _Try:
+        """One candidate through the whole route: its seed's deformation (the network's with the test-time
+        stages, or the identity), ZoomOut, the refit."""
+        src, tgt = shapes.get("source", candidate.source), shapes.get("target", candidate.target)
+        src_rot, tgt_rot = candidate.source.rotation, candidate.target.rotation
+        src_verts = pair.src_scale * pair.src_mesh.verts @ src_rot.T
+        warnings = orientation_warnings(src_verts, f"source {pair.names[0]}")
+        warnings += orientation_warnings(pair.tgt_scale * pair.tgt_mesh.verts @ tgt_rot.T, f"target {pair.names[1]}",
+                                         option="--target-up-axis")
+        warnings += [f"source {pair.names[0]}: {w}" for w in src.warnings]
+        warnings += [f"target {pair.names[1]}: {w}" for w in tgt.warnings]
+        if candidate.seed == "network":
+            deformed, stages, transforms = self._deform(src, tgt, options, timings,
+                                                        prediction=shapes.prediction(candidate, src, tgt))
         else:
-            deformed, correspondence, refined_t2s = route.deformed, route.correspondence, route.target_to_source
-            report.update(route.report)
-            warnings += route.warnings
-        deformed = (deformed / tgt_scale) @ tgt_rot  # back to the target's own frame and units
-        centred = ((src_verts - src.center + tgt.center) / tgt_scale) @ tgt_rot
+            clock = time.perf_counter()
+            deformed = np.asarray(src.verts, dtype=np.float64) - src.center + tgt.center
+            count = src.prepared.nodes.shape[0]
+            transforms = NodeTransforms(torch.eye(3).repeat(count, 1, 1), torch.zeros(count, 3))
+            centred = float(alignment_chamfer(src.prepared.verts, tgt.prepared.verts, partial=options.partial))
+            stages = {"identity": {"chamfer_before": centred, "chamfer_after": centred}}
+            timings["deformation"] += time.perf_counter() - clock
+        route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=pair.tgt_scale,
+                             spectra=spectra)
+        timings["spectral"] += route.seconds["spectral"]
+        timings["fit"] += route.seconds["fit"]
+        return _Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, {"source->target": stages},
+                    {"source->target": pair.tgt_scale}, route, warnings, {})
 
-        for name, stage in stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
-            for values in stage.values():
-                for key in values:
-                    if key.startswith(("chamfer", "arap_before", "arap_after")):
-                        values[key] /= stage_scales[name] ** (2 if key.startswith("chamfer") else 1)
-        chamfer = {"before": _chamfer_np(centred, tgt_mesh.verts), "after": _chamfer_np(deformed, tgt_mesh.verts),
-                   "units": "target units squared", "before_is": "source centred on the target's centre"}
-        if options.partial:
-            chamfer["one_sided_before"] = _chamfer_np(tgt_mesh.verts, centred, one_sided=True)
-            chamfer["one_sided_after"] = _chamfer_np(tgt_mesh.verts, deformed, one_sided=True)
-        warnings += _map_warnings(chamfer, correspondence, tgt_mesh.verts, options.partial)
-        report.update({
-            "checkpoint": {"path": None if self.checkpoint is None else str(self.checkpoint),
-                           "config_name": self.config.name},
-            "vertices": {"source": len(src_mesh.verts), "source_decimated": len(src.decimation.verts),
-                         "target": len(tgt_mesh.verts), "target_decimated": len(tgt.decimation.verts),
-                         "source_nodes": int(src.prepared.nodes.shape[0]),
-                         "distinct_target_vertices": int(len(np.unique(correspondence)))},
-            "target_is_point_cloud": tgt_mesh.is_point_cloud,
-            "frame": frame_report,
-            "units": {"option": options.units, "source_scale": src_scale, "target_scale": tgt_scale,
-                      "rescaled": src_scale != 1.0 or tgt_scale != 1.0,
-                      "source_bbox_diagonal": float(np.linalg.norm(np.ptp(src_mesh.verts, axis=0))),
-                      "target_bbox_diagonal": float(np.linalg.norm(np.ptp(tgt_mesh.verts, axis=0))),
-                      "note": "each input was scaled by its own factor for the network (model trained in "
-                              "metres); outputs and Chamfer distances are in the target's units"},
-            "chamfer": chamfer,
-            "stages": stages,
-            "stage_chamfer": "on the decimated meshes, in the units of the stage's fixed shape, squared; "
-                             + ("one-sided, target -> deformed (--partial)" if options.partial else "symmetric"),
-            "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
-            "timings_s": timings,
-            "warnings": warnings,
-        })
-        return MatchResult(src_mesh, tgt_mesh, deformed, correspondence, report, refined_t2s)
+
+
+@dataclass
+class _Pair:
+    """The validated inputs of one match, their unit scales, their frame estimates (None: given) and what
+    loading them warned about."""
+
+    src_mesh: Mesh
+    tgt_mesh: Mesh
+    names: tuple[str, str]
+    source_format: str | None
+    src_scale: float
+    tgt_scale: float
+    estimates: tuple
+    warnings: list[str]
+    keys: tuple[str, str]
+
+
+@dataclass
+class _Tried:
+    """The tries of a match: the kept one, every routed one with its candidate, the candidates' report rows
+    (empty without a judge) and what choosing warned about."""
+
+    best: _Try
+    tries: list[_Try]
+    candidates: list[Candidate]
+    report: list[dict]
+    warnings: list[str]
+
+
+class _FramedShapes:
+    """The pair's inputs prepared for the network in every frame a candidate asks for: each prepared once (in
+    the first frame asked for) and turned into the others (`ud2e.core.inference.rotate_prepared`), so every
+    candidate of an input shares its decimation and hierarchy; and the network's predictions by frames, the
+    source's prediction onto itself (`ud2e.core.inference.self_referenced`) once per source frame."""
+
+    def __init__(self, matcher: Matcher, pair: _Pair, options: MatchOptions, timings: dict) -> None:
+        self._matcher, self._pair, self._options, self._timings = matcher, pair, options, timings
+        self._shapes: dict[tuple[str, str], PreparedShape] = {}
+        self._first: dict[str, tuple[PreparedShape, np.ndarray]] = {}
+        self._predictions: dict[tuple[str, str], NodeTransforms] = {}
+        self._itself: dict[str, NodeTransforms] = {}
+
+    def key(self, role: str) -> tuple:
+        """What an input's preparation depends on: its content, scale, seed and the first frame it took."""
+        first = self._first[role][1]
+        index = 0 if role == "source" else 1
+        scale = self._pair.src_scale if role == "source" else self._pair.tgt_scale
+        return self._pair.keys[index], scale, self._options.seed, tuple(np.round(first, 9).ravel())
+
+    def get(self, role: str, frame: FrameCandidate) -> PreparedShape:
+        key = (role, frame.label)
+        if key not in self._shapes:
+            clock = time.perf_counter()
+            if role not in self._first:
+                mesh, scale, content = ((self._pair.src_mesh, self._pair.src_scale, self._pair.keys[0])
+                                        if role == "source" else
+                                        (self._pair.tgt_mesh, self._pair.tgt_scale, self._pair.keys[1]))
+                # The same seed for both: a shape is always prepared the same way, so a shape matched onto
+                # itself meets the network's self-referenced prediction exactly and does not move.
+                shape = self._matcher._cache.get(
+                    (content, scale, self._options.seed, tuple(np.round(frame.rotation, 9).ravel()), "prepared"),
+                    lambda: self._matcher._prepare(mesh, scale * mesh.verts @ frame.rotation.T, self._options.seed,
+                                                   role))
+                self._first[role] = (shape, frame.rotation)
+            else:
+                first, rotation = self._first[role]
+                shape = rotate_prepared(first, frame.rotation @ rotation.T)
+            self._shapes[key] = shape
+            self._timings["prepare"] += time.perf_counter() - clock
+        return self._shapes[key]
+
+    def spectra(self, source: FrameCandidate, target: FrameCandidate) -> tuple[ShapeSpectrum, ShapeSpectrum]:
+        """Both inputs' `ShapeSpectrum` (`ud2e.core.route.pair_spectra`), each made once per input."""
+        src, tgt = self.get("source", source), self.get("target", target)
+        point_cloud = len(src.decimation.faces) == 0 or len(tgt.decimation.faces) == 0
+        k, count = self._options.spectral_k, self._options.spectral_samples
+        return tuple(self._matcher._cache.get((*self.key(role), "spectrum", k, count, point_cloud),
+                                              lambda shape=shape, role=role: shape_spectrum(
+                                                  shape, k, count, point_cloud=point_cloud, role=role))
+                     for role, shape in (("source", src), ("target", tgt)))
+
+    def prediction(self, candidate: Candidate, src: PreparedShape, tgt: PreparedShape) -> NodeTransforms:
+        """The network's self-referenced node transforms of the candidate's frames (CPU tensors)."""
+        key = (candidate.source.label, candidate.target.label)
+        if key not in self._predictions:
+            model, device = self._matcher.model, self._matcher.device
+            src_inputs, tgt_inputs = src.prepared.inputs.to(device), tgt.prepared.inputs.to(device)
+            with torch.no_grad():
+                if candidate.source.label not in self._itself:
+                    def itself():
+                        return NodeTransforms(*model(src_inputs, src_inputs, both_directions=False).transforms_st)
+
+                    self._itself[candidate.source.label] = self._matcher._cache.get(
+                        (*self.key("source"), "itself", tuple(np.round(candidate.source.rotation, 9).ravel())), itself)
+                pair = NodeTransforms(*model(src_inputs, tgt_inputs, both_directions=False).transforms_st)
+                transforms = self_referenced(pair, self._itself[candidate.source.label])
+            self._predictions[key] = NodeTransforms(transforms.rot.cpu(), transforms.trans.cpu())
+        return self._predictions[key]
+
+
+SIZE_MISMATCH = 3.0  # inputs whose sizes, in metres after --units, differ by this factor or more are warned about
+
+
+def _size_warnings(meshes: tuple[Mesh, Mesh], scales: tuple[float, float], options: MatchOptions) -> list[str]:
+    """Two inputs whose sizes in metres (bounding-box diagonals after their unit scales) differ SIZE_MISMATCH
+    times or more: the units given are probably wrong for one of them (a body is 1-3 m whatever its pose)."""
+    sizes = [scale * float(np.linalg.norm(np.ptp(mesh.verts, axis=0))) for mesh, scale in zip(meshes, scales)]
+    if min(sizes) <= 0 or max(sizes) / min(sizes) < SIZE_MISMATCH:
+        return []
+    return [f"the source and the target differ {max(sizes) / min(sizes):.0f}x in size with --units {options.units} "
+            f"(bounding-box diagonals {sizes[0]:.3g} and {sizes[1]:.3g} m): the units are probably wrong for one of "
+            "them; check --units (auto scales each input on its own)"]
+
+
+def _judged(options: MatchOptions) -> bool:
+    """Whether the route can judge candidates: a direct match refined spectrally, no turn search."""
+    return options.template is None and options.spectral_k > 0 and options.turns == 1
+
+
+# a routed candidate whose judge score is within this of the kept one's is a close rival: on the judge's 142
+# calibration pairs (ud2e.match.candidates) no right map (< 5 cm) had one whose map differed, at 0.1 one did
+JUDGE_MARGIN = 0.05
+
+
+def _result_in_target_frame(pair: _Pair, best: _Try, options: MatchOptions):
+    """The kept try's deformation and maps in the target's own frame and units, the Chamfer distances before
+    and after, and the warnings of the route and of the map."""
+    tgt_rot, src, tgt = best.tgt_rot, best.src, best.tgt
+    deformed, route, warnings = best.deformed, best.route, []
+    if route is None:
+        correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
+    else:
+        deformed, correspondence, refined_t2s = route.deformed, route.correspondence, route.target_to_source
+        warnings += route.warnings
+    deformed = (deformed / pair.tgt_scale) @ tgt_rot  # back to the target's own frame and units
+    centred = ((best.src_verts - src.center + tgt.center) / pair.tgt_scale) @ tgt_rot
+    target = pair.tgt_mesh.verts
+    chamfer = {"before": _chamfer_np(centred, target), "after": _chamfer_np(deformed, target),
+               "units": "target units squared", "before_is": "source centred on the target's centre"}
+    if options.partial:
+        chamfer["one_sided_before"] = _chamfer_np(target, centred, one_sided=True)
+        chamfer["one_sided_after"] = _chamfer_np(target, deformed, one_sided=True)
+    warnings += _map_warnings(chamfer, correspondence, target, options.partial)
+    return deformed, correspondence, refined_t2s, chamfer, warnings
+
+
+def _report(pair: _Pair, tried: _Tried, options: MatchOptions, chamfer: dict, correspondence: np.ndarray,
+            given_check: dict, timings: dict, warnings: list[str], matcher: Matcher) -> dict:
+    """report.json, from the stages' own sections."""
+    best = tried.best
+    kept = next(c for t, c in zip(tried.tries, tried.candidates) if t is best)
+    report = {"format": REPORT_FORMAT, "source": pair.names[0], "target": pair.names[1],
+              "source_format": pair.source_format, **best.report}
+    if best.route is not None:
+        report.update(best.route.report)
+    frame_report = {"source_up_axis": options.source_up, "target_up_axis": options.target_up,
+                    "network": "metres, Y up, facing +Z", "option": options.frame,
+                    "source_mode": options.frame_mode("source"), "target_mode": options.frame_mode("target"),
+                    "source_rotation": np.round(best.src_rot, 6).tolist(),
+                    "target_rotation": np.round(best.tgt_rot, 6).tolist(),
+                    "rotation_note": "each input's rotation into the network's frame: verts @ R.T"}
+    for role, estimate, used in (("source", pair.estimates[0], kept.source.label),
+                                 ("target", pair.estimates[1], kept.target.label)):
+        if estimate is not None:
+            frame_report[f"{role}_estimate"] = {**estimate.to_report(), "used": used == "estimate",
+                                                "frame_used": used}
+    if given_check:
+        frame_report["given_check"] = given_check
+        frame_report["given_check_note"] = (
+            f"--frame given: when an input's estimated frame (confidence at least {FRAME_DOUBT}) lies "
+            f"{SAME_FRAME_DEGREES:g} degrees or more from its given one, the pair is matched once more with "
+            f"every such input in its estimated frame; a map there more than {MAPS_APART} of the target's size "
+            "apart (mean) from the kept one doubts it when its ARAP residual is lower or its estimates are at "
+            f"least {FRAME_SURE} sure")
+    if tried.report:
+        frame_report["seed"] = kept.seed
+        frame_report["candidates"] = tried.report
+        frame_report["candidates_note"] = (
+            "frames x seeds (ud2e.match.candidates): each screened cheaply (ZoomOut to "
+            f"{SCREEN_K} eigenfunctions between the decimations); the network's seed in the estimated frames and "
+            "the best other by screen score routed, and the routed one with the highest judge score kept")
+    for name, stage in best.stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
+        for values in stage.values():
+            for key in values:
+                if key.startswith(("chamfer", "arap_before", "arap_after")):
+                    values[key] /= best.stage_scales[name] ** (2 if key.startswith("chamfer") else 1)
+    src, tgt = best.src, best.tgt
+    report.update({
+        "checkpoint": {"path": None if matcher.checkpoint is None else str(matcher.checkpoint),
+                       "config_name": matcher.config.name},
+        "vertices": {"source": len(pair.src_mesh.verts), "source_decimated": len(src.decimation.verts),
+                     "target": len(pair.tgt_mesh.verts), "target_decimated": len(tgt.decimation.verts),
+                     "source_nodes": int(src.prepared.nodes.shape[0]),
+                     "distinct_target_vertices": int(len(np.unique(correspondence)))},
+        "target_is_point_cloud": pair.tgt_mesh.is_point_cloud,
+        "frame": frame_report,
+        "units": {"option": options.units, "source_scale": pair.src_scale, "target_scale": pair.tgt_scale,
+                  "rescaled": pair.src_scale != 1.0 or pair.tgt_scale != 1.0,
+                  "source_bbox_diagonal": float(np.linalg.norm(np.ptp(pair.src_mesh.verts, axis=0))),
+                  "target_bbox_diagonal": float(np.linalg.norm(np.ptp(pair.tgt_mesh.verts, axis=0))),
+                  "note": "each input was scaled by its own factor for the network (model trained in "
+                          "metres); outputs and Chamfer distances are in the target's units"},
+        "chamfer": chamfer,
+        "stages": best.stages,
+        "stage_chamfer": "on the decimated meshes, in the units of the stage's fixed shape, squared; "
+                         + ("one-sided, target -> deformed (--partial)" if options.partial else "symmetric"),
+        "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
+        "timings_s": timings,
+        "warnings": warnings,
+    })
+    return report
 
 
 MAPS_APART = 0.05  # two maps whose images lie this share of the target's size apart (mean) differ

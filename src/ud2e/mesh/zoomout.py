@@ -281,6 +281,7 @@ def refine_map_through_decimation(
     source_verts: Float[np.ndarray, "V 3"], source_coarse: tuple, target_verts: Float[np.ndarray, "W 3"],
     target_coarse: tuple, seed_target_to_source: Int[np.ndarray, " W"], *, k: int = 100, samples: int = 1500,
     step: int = 1, anchor: Float[np.ndarray, "V 3"] | None = None, anchor_weight: float = ANCHOR_WEIGHT,
+    bases: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> SpectralMap:
     """`refine_map_spectrally` on decimated copies of two large shapes, read back at full resolution.
 
@@ -299,6 +300,7 @@ def refine_map_through_decimation(
         seed_target_to_source: (W,) the full-resolution seed map.
         k, samples, step, anchor_weight: as in `refine_map_spectrally`.
         anchor: (V, 3) the full-resolution source deformed onto the target, or None.
+        bases: (phi_source (V', k), phi_target (W', k)) of the decimated meshes, computed before, or None.
 
     Returns:
         SpectralMap at full resolution (its fmap and the basis and ZoomOut seconds are the decimated
@@ -313,7 +315,7 @@ def refine_map_through_decimation(
     seed = src_map[np.asarray(seed_target_to_source)[tgt_rep]]
     coarse_anchor = None if anchor is None else np.asarray(anchor)[src_rep]
     coarse = refine_map_spectrally(src_c, src_faces_c, tgt_c, tgt_faces_c, seed, k=k, samples=samples, step=step,
-                                   anchor=coarse_anchor, anchor_weight=anchor_weight)
+                                   anchor=coarse_anchor, anchor_weight=anchor_weight, bases=bases)
     clock = time.perf_counter()
     phi_s = interpolate_functions(source_verts, src_c, src_faces_c, coarse.bases[0])
     phi_t = interpolate_functions(target_verts, tgt_c, tgt_faces_c, coarse.bases[1])
