@@ -63,11 +63,11 @@ class SpectralSettings(NamedTuple):
 
 
 # A final map whose orientation score (`ud2e.mesh.map_orientation`, read on geodesic patches) is below this is
-# doubtful. Calibrated on the judge's 142 synthetic pairs with a hard pose in random orientations (the maps the
+# doubtful. Calibrated on the judge's 150 synthetic pairs with a hard pose in random orientations (the maps the
 # judge keeps, `benchmarks/judge_calibration.py --hard --rotate both`, docs/BENCHMARKS.md "The judge"): the
-# right maps (below 5 cm) score 0.65 and more (5% below 0.76), 5 of the 5 wrong ones (above 10 cm) below 0.6.
+# 138 right maps (below 5 cm) score 0.65 and more (5% below 0.75), the 5 wrong ones (above 10 cm) below 0.5.
 ORIENTATION_DOUBT = 0.6
-DOUBT_CAUGHT, DOUBT_FALSE = (5, 5), (0, 131)  # wrong and right synthetic maps below it, of how many
+DOUBT_CAUGHT, DOUBT_FALSE = (5, 5), (0, 138)  # wrong and right synthetic maps below it, of how many
 
 
 class RouteOutcome(NamedTuple):

@@ -45,10 +45,10 @@ SCREEN_SAMPLES = 500  # samples per decimation it iterates on
 SCREEN_STEP = 2
 SHORTLIST = 2  # candidates through the whole route: the network's seed in the estimated frames and the best other
 SHORTLIST_MARGIN = 0.15  # the network's seed is tried in a frame whose identity screen scored within this of the best
-# The judge (`judge_score`), calibrated on 142 synthetic pairs with a hard pose, both shapes in random
+# The judge (`judge_score`), calibrated on 150 synthetic pairs with a hard pose, both shapes in random
 # orientations, every candidate routed (`ud2e synth --n 300 --seed 4 --poses mixed`, never trained on;
 # benchmarks/judge_calibration.py --hard --rotate both): ARAP weights 1-2 with prior weights 0-0.1 keep a map
-# within 1 cm of the best candidate's in 140-141 pairs (without the ARAP term: 132); the prior decides where two
+# within 1 cm of the best candidate's in 148-149 pairs (without the ARAP term: 140); the prior decides where two
 # frames fit alike, front and back (docs/BENCHMARKS.md "The judge").
 ARAP_WEIGHT = 2.0
 PRIOR_WEIGHT = 0.1

@@ -819,7 +819,7 @@ def _judged(options: MatchOptions) -> bool:
     return options.template is None and options.spectral_k > 0 and options.turns == 1
 
 
-# a routed candidate whose judge score is within this of the kept one's is a close rival: on the judge's 142
+# a routed candidate whose judge score is within this of the kept one's is a close rival: on the judge's 150
 # calibration pairs (ud2e.match.candidates) no right map (< 5 cm) had one whose map differed, at 0.1 one did
 JUDGE_MARGIN = 0.05
 
