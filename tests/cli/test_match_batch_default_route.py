@@ -46,6 +46,7 @@ def test_a_mirrored_seed_gives_a_wrong_map_that_is_warned(tmp_path, capsys, monk
     identity seed and other frames taken away: the route follows its seed into the mirror, and the map handed
     over is wrong (measured 30.5 cm) with the doubt warning on stderr."""
     import ud2e.match.matcher as matcher_module
+    import ud2e.match.tries
     from ud2e.deform.embedded import NodeTransforms
 
     def mirrored(self, candidate, src, tgt):
@@ -56,7 +57,7 @@ def test_a_mirrored_seed_gives_a_wrong_map_that_is_warned(tmp_path, capsys, monk
         trans = (nodes @ mirror.T - nodes).float()
         return NodeTransforms(mirror.float().repeat(count, 1, 1), trans)
 
-    monkeypatch.setattr(matcher_module._FramedShapes, "prediction", mirrored)
+    monkeypatch.setattr(ud2e.match.tries.FramedShapes, "prediction", mirrored)
     monkeypatch.setattr(matcher_module, "frame_variants", lambda estimate, given, up_given=False: [
         matcher_module.FrameCandidate("estimate", estimate.rotation, estimate.confidence)])
     monkeypatch.setattr(matcher_module, "Candidate", _network_only(matcher_module.Candidate))

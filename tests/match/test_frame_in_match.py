@@ -164,7 +164,7 @@ class _TurnedEstimator:
         return FrameEstimate(rotation=yaw_rotation(180.0), center=np.zeros(3), confidence=self.confidence)
 
 
-@pytest.mark.parametrize("confidence", [0.99, 0.6])
+@pytest.mark.parametrize("confidence", [0.99, 0.8])  # sure, and checked but unsure
 def test_a_sure_estimate_doubts_the_given_frame_even_where_the_residual_does_not(pair, confidence):
     """A body turned back to front can be fitted almost rigidly the wrong way round, so the residual alone may
     prefer a wrong given frame (measured on FAUST: 5 of 34 half-turned targets). Here the upright demo pair with

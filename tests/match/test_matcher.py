@@ -209,7 +209,7 @@ def test_target_to_source_map_and_attribute_transfer(matcher, files, tmp_path):
 
 
 def test_a_deformation_worse_than_the_start_and_a_collapsed_map_are_warned_about():
-    from ud2e.match.matcher import _map_warnings
+    from ud2e.match.report import map_warnings as _map_warnings
 
     target = np.random.default_rng(0).random((100, 3))
     fine = _map_warnings({"before": 1.0, "after": 0.5}, np.arange(100), target, False)

@@ -24,11 +24,15 @@ import numpy as np
 
 from ud2e.mesh.principal_axes import rotation_angle
 
-__all__ = ["CLOSE_RIVAL", "FRAME_DOUBT", "FRAME_SURE", "FrameCandidate", "best_try", "frame_candidates",
+__all__ = ["CLOSE_RIVAL", "FRAME_DOUBT", "FRAME_SURE", "GIVEN_CHECK_CONFIDENCE", "FrameCandidate", "best_try", "frame_candidates",
            "frame_variants"]
 
 FRAME_SURE = 0.9  # an estimate at least this confident is used alone
 FRAME_DOUBT = 0.5  # with nothing to judge candidates by, an estimate below this keeps the given frame
+# `--frame given` checks an input's given frame against its estimate only when the estimate is at least this sure:
+# shapes that are not bodies get estimates up to 0.59 (icosphere 0.45, capsule 0.59, ellipsoid 0.35; the bundled
+# estimator), upright FAUST registrations 0.9 or more in 95% of 720 rotated inputs (benchmarks/frame_accuracy.py)
+GIVEN_CHECK_CONFIDENCE = 0.7
 FRAME_CANDIDATES = 3  # at most this many frames per input are tried
 SAME_FRAME_DEGREES = 20.0  # frames closer than this are one candidate
 CLOSE_RIVAL = 1.10  # a try whose ARAP residual is within this factor of the kept one's is a close rival

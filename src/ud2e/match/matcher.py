@@ -29,7 +29,7 @@ from __future__ import annotations
 import importlib.resources
 import os
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -41,19 +41,21 @@ from ud2e.config import RunConfig
 from ud2e.core.adapt import adapt_network
 from ud2e.core.checkpoint import load_model
 from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_resolution_source_anchors, predict_transforms,
-                                 prepare_shape, rotate_prepared, self_referenced)
+                                 prepare_shape)
 from ud2e.core.route import RouteOutcome, pair_spectra, refine_route, refine_spectrally, representative_rows
-from ud2e.core.spectrum import ShapeSpectrum, shape_spectrum
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.match.candidates import (SCREEN_K, SHORTLIST_MARGIN, Candidate, Screen, frame_prior, judge_score, screen,
+from ud2e.match.candidates import (SHORTLIST_MARGIN, Candidate, Screen, frame_prior, judge_score, screen,
                                    screen_score, shortlist)
-from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, SAME_FRAME_DEGREES, FrameCandidate, frame_candidates,
+from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, GIVEN_CHECK_CONFIDENCE, SAME_FRAME_DEGREES, FrameCandidate,
+                               frame_candidates,
                                frame_variants)
 from ud2e.match.maps import carry_attributes
 from ud2e.match.options import MatchOptions
+from ud2e.match.report import build_report, result_in_target_frame
 from ud2e.match.shape_cache import ShapeCache, content_key
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
+from ud2e.match.tries import MAPS_APART, FramedShapes, PairInputs, Tried, Try, maps_apart, size_warnings
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.sampling import farthest_point_subsample
@@ -66,37 +68,9 @@ from ud2e.nn.model import UD2ENet
 
 __all__ = ["MatchResult", "Matcher", "default_checkpoint"]
 
-REPORT_FORMAT = "ud2e-match-v2"
-DEGENERATE_SHARE = 0.1  # a map hitting fewer distinct target vertices than this share of min(V, W) is degenerate
-WORSE_FACTOR = 1.05  # a final Chamfer above this factor times the undeformed start's is "worse"
-
-
 DOUBT = "the map may be wrong"  # how every doubt about a kept map begins
 FRAME_DOUBT_MEASURED = ("600 estimates of held-out synthetic bodies in random rotations, 18 of the 21 more than 45 "
                         "degrees off and 3.3% of the others fall below it")
-
-
-@dataclass(eq=False)
-class _Try:
-    """The pair matched in one choice of frames (before the outputs return to the target's frame)."""
-
-    src_rot: np.ndarray
-    tgt_rot: np.ndarray
-    src_verts: np.ndarray
-    src: PreparedShape
-    tgt: PreparedShape
-    deformed: np.ndarray
-    stages: dict
-    stage_scales: dict
-    route: RouteOutcome | None
-    warnings: list[str]
-    report: dict
-
-    @property
-    def residual(self) -> float:
-        """The ARAP residual of the deformation refitted to the route's map (inf without a refit)."""
-        fit = {} if self.route is None else self.route.report.get("fit", {})
-        return float(fit.get("arap_after", np.inf))
 
 
 def default_checkpoint() -> Path:
@@ -312,13 +286,13 @@ class Matcher:
             self._frame_estimator = bundled_frame_estimator()
         return self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
 
-    def _given_frame_checks(self, meshes: tuple[Mesh, Mesh], best: _Try, scales: tuple[float, float],
+    def _given_frame_checks(self, meshes: tuple[Mesh, Mesh], best: Try, scales: tuple[float, float],
                             names: tuple[str, str], options: MatchOptions,
                             timings: dict[str, float]) -> tuple[list[str], dict]:
         """Under `--frame given`, whether the inputs look turned from the frames their up axes name.
 
         When an input's estimated frame lies SAME_FRAME_DEGREES or more from its given one (an estimate below
-        FRAME_DOUBT does not count: shapes that are not bodies get such estimates), the pair is matched
+        GIVEN_CHECK_CONFIDENCE does not count: shapes that are not bodies get such estimates), the pair is matched
         once more with every such input in its estimated frame. When that try's map differs from the kept one,
         and either its refit has the lower ARAP residual (the judge of `ud2e.match.frames`) or every estimate
         it used is sure (FRAME_SURE), the kept map is doubted: a body turned back to front can be fitted
@@ -336,7 +310,7 @@ class Matcher:
             estimate = self._estimate_frame(meshes[index])
             angle = float(rotation_angle(estimate.rotation, given[index]))
             report[role] = {"estimate": estimate.to_report(), "degrees_from_given": round(angle, 2)}
-            if angle < SAME_FRAME_DEGREES or estimate.confidence < FRAME_DOUBT:  # agrees, or no telling (not a body?)
+            if angle < SAME_FRAME_DEGREES or estimate.confidence < GIVEN_CHECK_CONFIDENCE:  # agrees, or not a body?
                 continue
             turned.append(f"the {role} {names[index]} looks turned {angle:.0f} degrees from its given frame")
             frames[index] = FrameCandidate("estimate", estimate.rotation, estimate.confidence)
@@ -351,7 +325,7 @@ class Matcher:
         trial = report["estimated_frames_try"] = {"arap_residual": rival.residual, "given_arap_residual": best.residual}
         if rival.route is None or best.route is None:
             return warnings, report
-        trial["maps_apart"] = _maps_apart(meshes[1].verts, best.route.correspondence, rival.route.correspondence)
+        trial["maps_apart"] = maps_apart(meshes[1].verts, best.route.correspondence, rival.route.correspondence)
         fits_better = rival.residual < best.residual
         if trial["maps_apart"] > MAPS_APART and (fits_better or min(sure) >= FRAME_SURE):
             why = (f"the refit fits {best.residual / rival.residual:.2f}x better there" if fits_better else
@@ -419,7 +393,7 @@ class Matcher:
 
     def _try(self, src_mesh: Mesh, tgt_mesh: Mesh, src_frame: FrameCandidate, tgt_frame: FrameCandidate,
              src_scale: float, tgt_scale: float, names: tuple[str, str], options: MatchOptions,
-             timings: dict[str, float]) -> _Try:
+             timings: dict[str, float]) -> Try:
         """The pair brought into the network's frame by `src_frame` and `tgt_frame`, prepared and matched."""
         clock = time.perf_counter()
         src_rot, tgt_rot = src_frame.rotation, tgt_frame.rotation
@@ -450,7 +424,7 @@ class Matcher:
                 src, tgt, options, timings, tgt_scale)
             warnings += template_warnings
             stage_scales = {"template->source": src_scale, "template->target": tgt_scale}
-        return _Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, stages, stage_scales, route, warnings, report)
+        return Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, stages, stage_scales, route, warnings, report)
 
     def _through_template(self, src: PreparedShape, tgt: PreparedShape,
                           options: MatchOptions, timings: dict[str, float], tgt_scale: float):
@@ -489,7 +463,7 @@ class Matcher:
                         maps: tuple[np.ndarray | None, np.ndarray | None], target: np.ndarray) -> list[str]:
         """A kept candidate with a close rival (judge scores within JUDGE_MARGIN) whose map differs: which of two
         different maps is right is a guess. `target`: the target's vertices as given."""
-        if rival is None or maps[0] is None or maps[1] is None or _maps_apart(target, *maps) <= MAPS_APART:
+        if rival is None or maps[0] is None or maps[1] is None or maps_apart(target, *maps) <= MAPS_APART:
             return []
         return [f"{DOUBT}: two candidates score almost the same ({kept.label}: {scores[0]:.2f}, kept; "
                 f"{rival.label}: {scores[1]:.2f}) and their maps differ (left and right or front and back may "
@@ -524,15 +498,15 @@ class Matcher:
             tried = self._single_try(pair, options, timings)
         given_warnings, given_check = self._given_frame_checks(
             (pair.src_mesh, pair.tgt_mesh), tried.best, (pair.src_scale, pair.tgt_scale), pair.names, options, timings)
-        deformed, correspondence, refined_t2s, chamfer, route_warnings = _result_in_target_frame(pair, tried.best,
+        deformed, correspondence, refined_t2s, chamfer, route_warnings = result_in_target_frame(pair, tried.best,
                                                                                                options)
         warnings = [*pair.warnings, *tried.best.warnings, *tried.warnings, *given_warnings, *route_warnings]
-        report = _report(pair, tried, options, chamfer, correspondence, given_check, timings, warnings, self)
+        report = build_report(pair, tried, options, chamfer, correspondence, given_check, timings, warnings, self)
         return MatchResult(pair.src_mesh, pair.tgt_mesh, deformed, correspondence, report, refined_t2s)
 
     # ------------------------------------------------------------------------------------------ match stages
 
-    def _inputs(self, source: MeshInput, target: MeshInput, options: MatchOptions, timings: dict) -> _Pair:
+    def _inputs(self, source: MeshInput, target: MeshInput, options: MatchOptions, timings: dict) -> PairInputs:
         """The validated inputs, their unit scales and their frame estimates."""
         clock = time.perf_counter()
         src_in = load_input(source, "source", allow_point_cloud=False)
@@ -549,12 +523,12 @@ class Matcher:
                 lambda mesh=loaded.mesh, up=up: self._estimate_frame(mesh, up)))
         timings["prepare"] += time.perf_counter() - clock
         scales = input_scale(src_in.mesh.verts, options.units), input_scale(tgt_in.mesh.verts, options.units)
-        warnings = [*src_in.warnings, *tgt_in.warnings, *_size_warnings((src_in.mesh, tgt_in.mesh), scales, options)]
-        return _Pair(src_in.mesh, tgt_in.mesh, (src_in.name, tgt_in.name),
+        warnings = [*src_in.warnings, *tgt_in.warnings, *size_warnings((src_in.mesh, tgt_in.mesh), scales, options)]
+        return PairInputs(src_in.mesh, tgt_in.mesh, (src_in.name, tgt_in.name),
                      None if src_in.path is None else src_in.path.suffix.lower(), *scales, tuple(estimates),
                      warnings, keys)
 
-    def _single_try(self, pair: _Pair, options: MatchOptions, timings: dict) -> _Tried:
+    def _single_try(self, pair: PairInputs, options: MatchOptions, timings: dict) -> Tried:
         """The pair in one frame per input, one seed (the network's): the route, when there is one, cannot judge
         candidates (network only, a template, --turns) or found no eigenbasis to screen them with."""
         frames = []
@@ -566,9 +540,9 @@ class Matcher:
                          pair.names, options, timings)
         warnings = self._unused_estimate_warnings((frames[0][0].label, frames[1][0].label), pair.names,
                                                   *pair.estimates)
-        return _Tried(best, [best], [Candidate(frames[0][0], frames[1][0], "network")], [], warnings)
+        return Tried(best, [best], [Candidate(frames[0][0], frames[1][0], "network")], [], warnings)
 
-    def _judged_tries(self, pair: _Pair, options: MatchOptions, timings: dict) -> _Tried | None:
+    def _judged_tries(self, pair: PairInputs, options: MatchOptions, timings: dict) -> Tried | None:
         """Every candidate screened, the shortlist through the whole route, the judge's pick
         (`ud2e.match.candidates`); None when the shapes have no eigenbasis to screen with."""
         frames = []
@@ -576,7 +550,7 @@ class Matcher:
             given = up_axis_rotation(options.source_up if role == "source" else options.target_up)
             frames.append([FrameCandidate("given", given, None)] if estimate is None else
                           frame_variants(estimate, given, up_given=options.frame_mode(role) == "estimate-turn"))
-        shapes = _FramedShapes(self, pair, options, timings)
+        shapes = FramedShapes(self, pair, options, timings)
         clock = time.perf_counter()
         try:
             spectra = shapes.spectra(frames[0][0], frames[1][0])
@@ -637,11 +611,11 @@ class Matcher:
                               "orientation_score": None if t.route is None else
                               t.route.report.get("spectral", {}).get("orientation_score")})
         report[chosen[kept]]["kept"] = True
-        return _Tried(tries[kept], tries, [candidates[i] for i in chosen], report, warnings)
+        return Tried(tries[kept], tries, [candidates[i] for i in chosen], report, warnings)
 
     @staticmethod
-    def _second_pass(kept: _Try, candidate: Candidate, spectra, pair: _Pair, options: MatchOptions,
-                     timings: dict) -> _Try:
+    def _second_pass(kept: Try, candidate: Candidate, spectra, pair: PairInputs, options: MatchOptions,
+                     timings: dict) -> Try:
         """The kept identity seed's route once more, seeded and anchored by its own refitted deformation: the
         rigid placement is a poor anchor where the poses differ, the refit is a good one (the demo pair from the
         identity seed: 6.85 cm after one pass, 2.15 after two; the network's seed: 2.10)."""
@@ -656,7 +630,7 @@ class Matcher:
         kept.route = route
         return kept
 
-    def _seed_positions(self, candidate: Candidate, src: PreparedShape, tgt: PreparedShape, shapes: _FramedShapes,
+    def _seed_positions(self, candidate: Candidate, src: PreparedShape, tgt: PreparedShape, shapes: FramedShapes,
                         timings: dict) -> np.ndarray:
         """(V_d, 3) the decimated source where the candidate's seed puts it, in the target's (network) frame."""
         if candidate.seed == "identity":
@@ -669,8 +643,8 @@ class Matcher:
         timings["network"] += time.perf_counter() - clock
         return moved.numpy().astype(np.float64) + tgt.center
 
-    def _candidate_try(self, candidate: Candidate, shapes: _FramedShapes, spectra, pair: _Pair,
-                       options: MatchOptions, timings: dict) -> _Try:
+    def _candidate_try(self, candidate: Candidate, shapes: FramedShapes, spectra, pair: PairInputs,
+                       options: MatchOptions, timings: dict) -> Try:
         """One candidate through the whole route: its seed's deformation (the network's with the test-time
         stages, or the identity), ZoomOut, the refit."""
         src, tgt = shapes.get("source", candidate.source), shapes.get("target", candidate.target)
@@ -696,235 +670,18 @@ class Matcher:
                              spectra=spectra)
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
-        return _Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, {"source->target": stages},
+        return Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, {"source->target": stages},
                     {"source->target": pair.tgt_scale}, route, warnings, {})
 
 
 
-@dataclass
-class _Pair:
-    """The validated inputs of one match, their unit scales, their frame estimates (None: given) and what
-    loading them warned about."""
-
-    src_mesh: Mesh
-    tgt_mesh: Mesh
-    names: tuple[str, str]
-    source_format: str | None
-    src_scale: float
-    tgt_scale: float
-    estimates: tuple
-    warnings: list[str]
-    keys: tuple[str, str]
-
-
-@dataclass
-class _Tried:
-    """The tries of a match: the kept one, every routed one with its candidate, the candidates' report rows
-    (empty without a judge) and what choosing warned about."""
-
-    best: _Try
-    tries: list[_Try]
-    candidates: list[Candidate]
-    report: list[dict]
-    warnings: list[str]
-
-
-class _FramedShapes:
-    """The pair's inputs prepared for the network in every frame a candidate asks for: each prepared once (in
-    the first frame asked for) and turned into the others (`ud2e.core.inference.rotate_prepared`), so every
-    candidate of an input shares its decimation and hierarchy; and the network's predictions by frames, the
-    source's prediction onto itself (`ud2e.core.inference.self_referenced`) once per source frame."""
-
-    def __init__(self, matcher: Matcher, pair: _Pair, options: MatchOptions, timings: dict) -> None:
-        self._matcher, self._pair, self._options, self._timings = matcher, pair, options, timings
-        self._shapes: dict[tuple[str, str], PreparedShape] = {}
-        self._first: dict[str, tuple[PreparedShape, np.ndarray]] = {}
-        self._predictions: dict[tuple[str, str], NodeTransforms] = {}
-        self._itself: dict[str, NodeTransforms] = {}
-
-    def key(self, role: str) -> tuple:
-        """What an input's preparation depends on: its content, scale, seed and the first frame it took."""
-        first = self._first[role][1]
-        index = 0 if role == "source" else 1
-        scale = self._pair.src_scale if role == "source" else self._pair.tgt_scale
-        return self._pair.keys[index], scale, self._options.seed, tuple(np.round(first, 9).ravel())
-
-    def get(self, role: str, frame: FrameCandidate) -> PreparedShape:
-        key = (role, frame.label)
-        if key not in self._shapes:
-            clock = time.perf_counter()
-            if role not in self._first:
-                mesh, scale, content = ((self._pair.src_mesh, self._pair.src_scale, self._pair.keys[0])
-                                        if role == "source" else
-                                        (self._pair.tgt_mesh, self._pair.tgt_scale, self._pair.keys[1]))
-                # The same seed for both: a shape is always prepared the same way, so a shape matched onto
-                # itself meets the network's self-referenced prediction exactly and does not move.
-                shape = self._matcher._cache.get(
-                    (content, scale, self._options.seed, tuple(np.round(frame.rotation, 9).ravel()), "prepared"),
-                    lambda: self._matcher._prepare(mesh, scale * mesh.verts @ frame.rotation.T, self._options.seed,
-                                                   role))
-                self._first[role] = (shape, frame.rotation)
-            else:
-                first, rotation = self._first[role]
-                shape = rotate_prepared(first, frame.rotation @ rotation.T)
-            self._shapes[key] = shape
-            self._timings["prepare"] += time.perf_counter() - clock
-        return self._shapes[key]
-
-    def spectra(self, source: FrameCandidate, target: FrameCandidate) -> tuple[ShapeSpectrum, ShapeSpectrum]:
-        """Both inputs' `ShapeSpectrum` (`ud2e.core.route.pair_spectra`), each made once per input."""
-        src, tgt = self.get("source", source), self.get("target", target)
-        point_cloud = len(src.decimation.faces) == 0 or len(tgt.decimation.faces) == 0
-        k, count = self._options.spectral_k, self._options.spectral_samples
-        return tuple(self._matcher._cache.get((*self.key(role), "spectrum", k, count, point_cloud),
-                                              lambda shape=shape, role=role: shape_spectrum(
-                                                  shape, k, count, point_cloud=point_cloud, role=role))
-                     for role, shape in (("source", src), ("target", tgt)))
-
-    def prediction(self, candidate: Candidate, src: PreparedShape, tgt: PreparedShape) -> NodeTransforms:
-        """The network's self-referenced node transforms of the candidate's frames (CPU tensors)."""
-        key = (candidate.source.label, candidate.target.label)
-        if key not in self._predictions:
-            model, device = self._matcher.model, self._matcher.device
-            src_inputs, tgt_inputs = src.prepared.inputs.to(device), tgt.prepared.inputs.to(device)
-            with torch.no_grad():
-                if candidate.source.label not in self._itself:
-                    def itself():
-                        return NodeTransforms(*model(src_inputs, src_inputs, both_directions=False).transforms_st)
-
-                    self._itself[candidate.source.label] = self._matcher._cache.get(
-                        (*self.key("source"), "itself", tuple(np.round(candidate.source.rotation, 9).ravel())), itself)
-                pair = NodeTransforms(*model(src_inputs, tgt_inputs, both_directions=False).transforms_st)
-                transforms = self_referenced(pair, self._itself[candidate.source.label])
-            self._predictions[key] = NodeTransforms(transforms.rot.cpu(), transforms.trans.cpu())
-        return self._predictions[key]
-
-
-SIZE_MISMATCH = 3.0  # inputs whose sizes, in metres after --units, differ by this factor or more are warned about
-
-
-def _size_warnings(meshes: tuple[Mesh, Mesh], scales: tuple[float, float], options: MatchOptions) -> list[str]:
-    """Two inputs whose sizes in metres (bounding-box diagonals after their unit scales) differ SIZE_MISMATCH
-    times or more: the units given are probably wrong for one of them (a body is 1-3 m whatever its pose)."""
-    sizes = [scale * float(np.linalg.norm(np.ptp(mesh.verts, axis=0))) for mesh, scale in zip(meshes, scales)]
-    if min(sizes) <= 0 or max(sizes) / min(sizes) < SIZE_MISMATCH:
-        return []
-    return [f"the source and the target differ {max(sizes) / min(sizes):.0f}x in size with --units {options.units} "
-            f"(bounding-box diagonals {sizes[0]:.3g} and {sizes[1]:.3g} m): the units are probably wrong for one of "
-            "them; check --units (auto scales each input on its own)"]
-
-
-def _judged(options: MatchOptions) -> bool:
-    """Whether the route can judge candidates: a direct match refined spectrally, no turn search."""
-    return options.template is None and options.spectral_k > 0 and options.turns == 1
-
-
-# a routed candidate whose judge score is within this of the kept one's is a close rival: on the judge's 150
-# calibration pairs (ud2e.match.candidates) no right map (< 5 cm) had one whose map differed, at 0.1 one did
 JUDGE_MARGIN = 0.05
 
 
-def _result_in_target_frame(pair: _Pair, best: _Try, options: MatchOptions):
-    """The kept try's deformation and maps in the target's own frame and units, the Chamfer distances before
-    and after, and the warnings of the route and of the map."""
-    tgt_rot, src, tgt = best.tgt_rot, best.src, best.tgt
-    deformed, route, warnings = best.deformed, best.route, []
-    if route is None:
-        correspondence, refined_t2s = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64), None
-    else:
-        deformed, correspondence, refined_t2s = route.deformed, route.correspondence, route.target_to_source
-        warnings += route.warnings
-    deformed = (deformed / pair.tgt_scale) @ tgt_rot  # back to the target's own frame and units
-    centred = ((best.src_verts - src.center + tgt.center) / pair.tgt_scale) @ tgt_rot
-    target = pair.tgt_mesh.verts
-    chamfer = {"before": _chamfer_np(centred, target), "after": _chamfer_np(deformed, target),
-               "units": "target units squared", "before_is": "source centred on the target's centre"}
-    if options.partial:
-        chamfer["one_sided_before"] = _chamfer_np(target, centred, one_sided=True)
-        chamfer["one_sided_after"] = _chamfer_np(target, deformed, one_sided=True)
-    warnings += _map_warnings(chamfer, correspondence, target, options.partial)
-    return deformed, correspondence, refined_t2s, chamfer, warnings
-
-
-def _report(pair: _Pair, tried: _Tried, options: MatchOptions, chamfer: dict, correspondence: np.ndarray,
-            given_check: dict, timings: dict, warnings: list[str], matcher: Matcher) -> dict:
-    """report.json, from the stages' own sections."""
-    best = tried.best
-    kept = next(c for t, c in zip(tried.tries, tried.candidates) if t is best)
-    report = {"format": REPORT_FORMAT, "source": pair.names[0], "target": pair.names[1],
-              "source_format": pair.source_format, **best.report}
-    if best.route is not None:
-        report.update(best.route.report)
-    frame_report = {"source_up_axis": options.source_up, "target_up_axis": options.target_up,
-                    "network": "metres, Y up, facing +Z", "option": options.frame,
-                    "source_mode": options.frame_mode("source"), "target_mode": options.frame_mode("target"),
-                    "source_rotation": np.round(best.src_rot, 6).tolist(),
-                    "target_rotation": np.round(best.tgt_rot, 6).tolist(),
-                    "rotation_note": "each input's rotation into the network's frame: verts @ R.T"}
-    for role, estimate, used in (("source", pair.estimates[0], kept.source.label),
-                                 ("target", pair.estimates[1], kept.target.label)):
-        if estimate is not None:
-            frame_report[f"{role}_estimate"] = {**estimate.to_report(), "used": used == "estimate",
-                                                "frame_used": used}
-    if given_check:
-        frame_report["given_check"] = given_check
-        frame_report["given_check_note"] = (
-            f"--frame given: when an input's estimated frame (confidence at least {FRAME_DOUBT}) lies "
-            f"{SAME_FRAME_DEGREES:g} degrees or more from its given one, the pair is matched once more with "
-            f"every such input in its estimated frame; a map there more than {MAPS_APART} of the target's size "
-            "apart (mean) from the kept one doubts it when its ARAP residual is lower or its estimates are at "
-            f"least {FRAME_SURE} sure")
-    if tried.report:
-        frame_report["seed"] = kept.seed
-        frame_report["candidates"] = tried.report
-        frame_report["candidates_note"] = (
-            "frames x seeds (ud2e.match.candidates): each screened cheaply (ZoomOut to "
-            f"{SCREEN_K} eigenfunctions between the decimations); the network's seed in the estimated frames and "
-            "the best other by screen score routed, and the routed one with the highest judge score kept")
-    for name, stage in best.stages.items():  # back to input units: Chamfer is a squared distance, ARAP a distance
-        for values in stage.values():
-            for key in values:
-                if key.startswith(("chamfer", "arap_before", "arap_after")):
-                    values[key] /= best.stage_scales[name] ** (2 if key.startswith("chamfer") else 1)
-    src, tgt = best.src, best.tgt
-    report.update({
-        "checkpoint": {"path": None if matcher.checkpoint is None else str(matcher.checkpoint),
-                       "config_name": matcher.config.name},
-        "vertices": {"source": len(pair.src_mesh.verts), "source_decimated": len(src.decimation.verts),
-                     "target": len(pair.tgt_mesh.verts), "target_decimated": len(tgt.decimation.verts),
-                     "source_nodes": int(src.prepared.nodes.shape[0]),
-                     "distinct_target_vertices": int(len(np.unique(correspondence)))},
-        "target_is_point_cloud": pair.tgt_mesh.is_point_cloud,
-        "frame": frame_report,
-        "units": {"option": options.units, "source_scale": pair.src_scale, "target_scale": pair.tgt_scale,
-                  "rescaled": pair.src_scale != 1.0 or pair.tgt_scale != 1.0,
-                  "source_bbox_diagonal": float(np.linalg.norm(np.ptp(pair.src_mesh.verts, axis=0))),
-                  "target_bbox_diagonal": float(np.linalg.norm(np.ptp(pair.tgt_mesh.verts, axis=0))),
-                  "note": "each input was scaled by its own factor for the network (model trained in "
-                          "metres); outputs and Chamfer distances are in the target's units"},
-        "chamfer": chamfer,
-        "stages": best.stages,
-        "stage_chamfer": "on the decimated meshes, in the units of the stage's fixed shape, squared; "
-                         + ("one-sided, target -> deformed (--partial)" if options.partial else "symmetric"),
-        "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
-        "timings_s": timings,
-        "warnings": warnings,
-    })
-    return report
-
-
-MAPS_APART = 0.05  # two maps whose images lie this share of the target's size apart (mean) differ
 TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")
 TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
 TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
-
-
-def _maps_apart(target: np.ndarray, first: np.ndarray, second: np.ndarray) -> float:
-    """How far apart two maps onto the same target send each source vertex, on the target as given: the mean
-    distance over the target's bounding-box diagonal (compared with MAPS_APART)."""
-    apart = np.linalg.norm(target[first] - target[second], axis=1).mean()
-    return float(apart / np.linalg.norm(np.ptp(target, axis=0)))
 
 
 def _angle_between(a: float, b: float) -> float:
@@ -938,28 +695,11 @@ def _turn_warnings(info: dict) -> list[str]:
             f"above a turn {TURN_RIVAL_DEGREES:g} degrees or more away (front and back may be swapped)"]
 
 
-def _chamfer_np(x: np.ndarray, y: np.ndarray, *, one_sided: bool = False) -> float:
-    """Chamfer distance (mean squared nearest distances, x->y plus y->x) in float64 with k-d trees, queried on
-    as many threads as torch uses (`--threads`): the same distances (110k random points: 0.23 -> 0.12 s a
-    query on two threads)."""
-    workers = torch.get_num_threads()
-    total = float(np.mean(cKDTree(y).query(x, workers=workers)[0] ** 2))
-    return total if one_sided else total + float(np.mean(cKDTree(x).query(y, workers=workers)[0] ** 2))
+
+def _judged(options: MatchOptions) -> bool:
+    """Whether the route can judge candidates: a direct match refined spectrally, no turn search."""
+    return options.template is None and options.spectral_k > 0 and options.turns == 1
 
 
-def _map_warnings(chamfer: dict, correspondence: np.ndarray, target: np.ndarray, partial: bool) -> list[str]:
-    """A deformation that made the match worse than the undeformed start, and a collapsed map."""
-    warnings = []
-    key = "one_sided_" if partial else ""
-    before, after = chamfer[f"{key}before"], chamfer[f"{key}after"]
-    num_target = len(target)
-    noise = 1e-10 * float(np.sum(np.ptp(target, axis=0) ** 2))  # float round-off on a perfect match
-    if after > WORSE_FACTOR * before + noise:
-        warnings.append(f"the deformation made the Chamfer distance worse than the undeformed source ({before:.4g} "
-                        f"-> {after:.4g}): the pair may be far from what the model knows (human bodies in "
-                        "metres, Y up, facing +Z); check units and axes, or try --adapt / --refine")
-    distinct = len(np.unique(correspondence))
-    if distinct < DEGENERATE_SHARE * min(len(correspondence), num_target):
-        warnings.append(f"the map is degenerate: the {len(correspondence)} source vertices go to only {distinct} "
-                        f"distinct target vertices of {num_target}; check units and axes (--units, --up-axis)")
-    return warnings
+# a routed candidate whose judge score is within this of the kept one's is a close rival: on the judge's 150
+# calibration pairs (ud2e.match.candidates) no right map (< 5 cm) had one whose map differed, at 0.1 one did
