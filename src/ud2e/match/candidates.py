@@ -14,9 +14,12 @@ samples are the shapes' own (`ud2e.core.spectrum`), computed once for all candid
   reverses it);
 - cycle: how far source -> target -> source lands from where it started (over sqrt(area));
 - coverage: the share of target vertices the map reaches;
-- gap: how far the map moved from the seed's placement (over sqrt(area)).
-The best few by `screen_score` (SHORTLIST, and any within SHORTLIST_MARGIN of the best) go through the whole
-route, and `judge_score` of the routed maps keeps one.
+- gap: how far the map moved from the seed's placement (over sqrt(area));
+- commutativity: how far its functional map is from commuting with the Laplacians (isometry).
+The network's seed in the estimated frames and the best other by `screen_score` (orientation and the frames'
+prior; the best two others when an estimate is unsure) go through the whole route, and `judge_score` of the
+routed maps keeps one: orientation, the ARAP residual of the refit against the lowest, and the frames' prior
+(`frame_prior`), which decides where two frames fit alike (front and back).
 
 Shapes: decimated source (V_d, 3), decimated target (W_d, 3); maps are int64 vertex indices.
 """
@@ -44,16 +47,16 @@ SCREEN_K = 30  # eigenfunctions of the screen's ZoomOut
 SCREEN_SAMPLES = 500  # samples per decimation it iterates on
 SCREEN_STEP = 2
 SHORTLIST = 2  # candidates through the whole route: the network's seed in the estimated frames and the best other
-SHORTLIST_MARGIN = 0.15  # the network's seed is tried in a frame whose identity screen scored within this of the best
+SEED_MARGIN = 0.3  # ... and the identity seed in its frames when it screens this much better (`shortlist`)
 # The judge (`judge_score`), calibrated on 150 synthetic pairs with a hard pose, both shapes in random
 # orientations, every candidate routed (`ud2e synth --n 300 --seed 4 --poses mixed`, never trained on;
 # benchmarks/judge_calibration.py --hard --rotate both): ARAP weights 1-2 with prior weights 0-0.1 keep a map
 # within 1 cm of the best candidate's in 148-149 pairs (without the ARAP term: 140); the prior decides where two
 # frames fit alike, front and back (docs/BENCHMARKS.md "The judge").
 ARAP_WEIGHT = 2.0
-PRIOR_WEIGHT = 0.1
-UNNAMED_PRIOR = 0.1
-PRIOR_FLOOR = 0.01
+PRIOR_WEIGHT = 0.3
+SCREEN_PRIOR_WEIGHT = 0.1  # the screen's (a stronger one drops right frames of an unsure source before the route)
+PRIOR_FLOOR = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,26 +163,28 @@ def screen(src: PreparedShape, tgt: PreparedShape, positions: np.ndarray,
 
 
 def frame_prior(candidate: Candidate) -> float:
-    """How likely the estimator makes the candidate's frames: the product of each input's confidence in its
-    frame (an estimate's or an alternative's; UNNAMED_PRIOR for a frame it did not name: the half-turn, the
-    upside-down flip, the given frame), at least PRIOR_FLOOR."""
-    prior = 1.0
-    for frame in (candidate.source, candidate.target):
-        prior *= UNNAMED_PRIOR if frame.confidence is None else frame.confidence
-    return max(prior, PRIOR_FLOOR)
+    """How likely the estimator makes the candidate's frames: the product of the two frames' priors
+    (`FrameCandidate.prior`: an estimate's or an alternative's confidence; for the half-turn, the upside-down flip
+    and the given frame, the probability the estimator left to every frame it did not name), at least
+    PRIOR_FLOOR."""
+    return max(candidate.source.prior * candidate.target.prior, PRIOR_FLOOR)
 
 
 def screen_score(result: Screen, prior: float) -> float:
     """How right a screened map looks: its orientation score (0 without target faces) and its frames' prior."""
     orientation = 0.0 if result.orientation is None else result.orientation
-    return float(orientation + PRIOR_WEIGHT * np.log(prior))
+    return float(orientation + SCREEN_PRIOR_WEIGHT * np.log(prior))
 
 
-def shortlist(scores: list[float]) -> list[int]:
-    """The candidates to route: the first (the network's seed in the estimated frames) and the best other by
-    screen score."""
-    others = [i for i in np.argsort(-np.asarray(scores), kind="stable") if i != 0]
-    return [0, *[int(i) for i in others[:SHORTLIST - 1]]]
+def shortlist(candidates: list[Candidate], scores: list[float], *, unsure: bool = False) -> list[int]:
+    """The candidates to route (indices): the first (the network's seed in the estimated frames); the best by
+    screen score in other frames (the best two when an estimate is `unsure`, below FRAME_SURE); and the other
+    seed in the first one's frames when it screens SEED_MARGIN better (the network's seed led into the mirror)."""
+    order = [int(i) for i in np.argsort(-np.asarray(scores), kind="stable") if i != 0]
+    frames = [(c.source.label, c.target.label) for c in candidates]
+    elsewhere = [i for i in order if frames[i] != frames[0]]
+    alike = [i for i in order if frames[i] == frames[0] and scores[i] > scores[0] + SEED_MARGIN]
+    return [0, *elsewhere[:SHORTLIST - 1 + int(unsure)], *alike[:1]]
 
 
 def judge_score(orientation: float | None, arap_ratio: float, prior: float) -> float:

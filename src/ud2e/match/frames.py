@@ -41,11 +41,14 @@ CLOSE_RIVAL = 1.10  # a try whose ARAP residual is within this factor of the kep
 @dataclass(frozen=True)
 class FrameCandidate:
     """One frame to try for an input: where it comes from ("estimate", "alternative 1", "given"), the
-    rotation into the network's frame, and the estimator's confidence in it (None for the given frame)."""
+    rotation into the network's frame, the estimator's confidence in it (None for a frame it did not name), and
+    how likely the estimator makes it (`prior`: its confidence, or for a frame it did not name the probability it
+    left to all of them; 1 for the one given frame of --frame given)."""
 
     label: str
     rotation: np.ndarray
     confidence: float | None
+    prior: float = 1.0
 
 
 def frame_candidates(estimate, given: np.ndarray, *, judged: bool) -> list[FrameCandidate]:
@@ -90,12 +93,14 @@ def frame_variants(estimate, given: np.ndarray, *, up_given: bool = False) -> li
         given: (3, 3) the rotation its up axis names.
         up_given: the estimate was constrained to a given up axis (only turns about it are candidates).
     """
-    pool = [FrameCandidate("estimate", estimate.rotation, estimate.confidence)]
-    pool += [FrameCandidate(f"alternative {n}", rot, conf) for n, (rot, conf) in enumerate(estimate.alternatives, 1)]
-    pool.append(FrameCandidate("half-turn", HALF_TURN @ estimate.rotation, None))
+    pool = [FrameCandidate("estimate", estimate.rotation, estimate.confidence, estimate.confidence)]
+    pool += [FrameCandidate(f"alternative {n}", rot, conf, conf)
+             for n, (rot, conf) in enumerate(estimate.alternatives, 1)]
+    left = max(1.0 - estimate.confidence - sum(conf for _, conf in estimate.alternatives), 0.0)
+    pool.append(FrameCandidate("half-turn", HALF_TURN @ estimate.rotation, None, left))
     if not up_given:
-        pool.append(FrameCandidate("upside down", UPSIDE_DOWN @ estimate.rotation, None))
-    pool.append(FrameCandidate("given", given, None))
+        pool.append(FrameCandidate("upside down", UPSIDE_DOWN @ estimate.rotation, None, left))
+    pool.append(FrameCandidate("given", given, None, left))
     chosen: list[FrameCandidate] = []
     for candidate in pool:
         if len(chosen) < FRAME_VARIANTS and all(

@@ -45,7 +45,7 @@ from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_res
 from ud2e.core.route import RouteOutcome, pair_spectra, refine_route, refine_spectrally, representative_rows
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.match.candidates import (SHORTLIST_MARGIN, Candidate, Screen, frame_prior, judge_score, screen,
+from ud2e.match.candidates import (SEEDS, Candidate, Screen, frame_prior, judge_score, screen,
                                    screen_score, shortlist)
 from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, GIVEN_CHECK_CONFIDENCE, SAME_FRAME_DEGREES, FrameCandidate,
                                frame_candidates,
@@ -571,22 +571,19 @@ class Matcher:
                 timings["screen"] += time.perf_counter() - clock
 
         source0, target0 = frames[0][0], frames[1][0]
-        # First the network in the estimated frames and the identity in every frame of the target (the source's
-        # frame only matters to the identity relative to the target's); then the network wherever the identity
-        # screened near the best, and in the source's own variants when its estimate is unsure.
-        # with test-time stages (--adapt, --latent-steps, --refine) asked for, only the network's seed: they
-        # refine its deformation
-        probe = "network" if options.adapt_steps or options.latent_steps or options.refine_steps else "identity"
-        screen_all([Candidate(source0, target0, "network")] + [Candidate(source0, t, probe) for t in frames[1]])
-        best = max(screen_score(s, frame_prior(c)) for c, s in screened.values())
-        near = [Candidate(source0, c.target, "network") for c, s in list(screened.values())
-                if c.seed == probe and screen_score(s, frame_prior(c)) >= best - SHORTLIST_MARGIN]
-        unsure = pair.estimates[0] is not None and pair.estimates[0].confidence < FRAME_SURE
-        screen_all(near + ([Candidate(s, target0, "network") for s in frames[0][1:]] if unsure else []))
+        # Both seeds in every frame of the target (the source's own frame only matters to the identity relative
+        # to the target's), and the network's seed in the source's other frames when its estimate is unsure; with
+        # test-time stages asked for (--adapt, --latent-steps, --refine), the network's seed alone: they refine
+        # its deformation.
+        test_time = options.adapt_steps or options.latent_steps or options.refine_steps
+        seeds = ("network",) if test_time else SEEDS
+        unsure = [e is not None and e.confidence < FRAME_SURE for e in pair.estimates]
+        screen_all([Candidate(source0, t, seed) for t in frames[1] for seed in seeds]
+                   + ([Candidate(s, target0, "network") for s in frames[0][1:]] if unsure[0] else []))
         candidates = [c for c, _ in screened.values()]
         priors = [frame_prior(c) for c in candidates]
         scores = [screen_score(s, prior) for (_, s), prior in zip(screened.values(), priors)]
-        chosen = shortlist(scores)
+        chosen = shortlist(candidates, scores, unsure=any(unsure))
         tries = [self._candidate_try(candidates[i], shapes, spectra, pair, options, timings) for i in chosen]
         residuals = [t.residual for t in tries]
         finite = [r for r in residuals if np.isfinite(r)]
