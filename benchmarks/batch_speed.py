@@ -8,6 +8,11 @@ which compute with one thread per process alike (other thread counts round diffe
 vertices of a tie can change).
 
     .venv/bin/python benchmarks/batch_speed.py [--pairs FILE] [--count 10] [--workers 2] [--threads 2]
+    .venv/bin/python benchmarks/batch_speed.py --compare OTHER/src [--repeats 2] ...
+
+`--compare` instead times the `--workers N --threads T` command of this checkout against the same command with
+another checkout's `src` first on the import path (e.g. a `git worktree` of an earlier commit), alternately,
+`--repeats` times each, and prints the mean seconds a pair of each and their ratio.
 
 Default pairs: `--count` seeded inter-subject pairs of FAUST registrations from ../shared/data (written to a
 temporary pairs file); without them, the bundled demo pair repeated.
@@ -41,12 +46,29 @@ def default_pairs(count: int, seed: int = 0) -> list[tuple[Path, Path]]:
     return pairs
 
 
-def run(pairs_file: Path, out: Path, workers: int, threads: int) -> float:
+def run(pairs_file: Path, out: Path, workers: int, threads: int, src: Path | None = None) -> float:
     command = [sys.executable, "-m", "ud2e", "match", "--pairs", str(pairs_file), "-o", str(out), "--no-picture",
                "--quiet", "--threads", str(threads), "--workers", str(workers)]
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads)}
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
     clock = time.perf_counter()
-    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": str(threads)})
+    subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env=env)
     return time.perf_counter() - clock
+
+
+def compare(pairs_file: Path, count: int, tmp: Path, other: Path, workers: int, threads: int, repeats: int) -> None:
+    """This checkout against `other` (a src folder), alternately, `repeats` times each."""
+    seconds = {"this checkout": [], str(other): []}
+    for k in range(repeats):
+        seconds["this checkout"].append(run(pairs_file, tmp / f"this{k}", workers, threads, ROOT / "src"))
+        seconds[str(other)].append(run(pairs_file, tmp / f"other{k}", workers, threads, other))
+    print(f"`ud2e match --pairs` on {count} pairs, --workers {workers} --threads {threads}, {repeats} alternate runs "
+          f"each; load average {os.getloadavg()[0]:.2f} at the end\n")
+    print("| code | seconds per run | seconds a pair |\n|---|---|---|")
+    for name, values in seconds.items():
+        print(f"| {name} | {', '.join(f'{v:.1f}' for v in values)} | {np.mean(values) / count:.2f} |")
+    print(f"\nratio this / other: {np.mean(seconds['this checkout']) / np.mean(seconds[str(other)]):.2f}x")
 
 
 def main() -> None:
@@ -55,6 +77,8 @@ def main() -> None:
     parser.add_argument("--count", type=int, default=10)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--compare", type=Path, default=None, help="another checkout's src folder to time against")
+    parser.add_argument("--repeats", type=int, default=2, help="with --compare: alternate runs of each")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -63,6 +87,9 @@ def main() -> None:
             pairs_file = tmp / "pairs.txt"
             pairs_file.write_text("".join(f"{a} {b}\n" for a, b in default_pairs(args.count)))
         count = sum(1 for line in pairs_file.read_text().splitlines() if line.strip() and not line.startswith("#"))
+        if args.compare is not None:
+            compare(pairs_file, count, tmp, args.compare, args.workers, args.threads, args.repeats)
+            return
         rows = {(1, 1): run(pairs_file, tmp / "one", 1, 1),
                 (1, args.threads): run(pairs_file, tmp / "threads", 1, args.threads),
                 (args.workers, args.threads): run(pairs_file, tmp / "many", args.workers, args.threads)}

@@ -149,3 +149,51 @@ def test_a_dense_source_is_scored_on_its_decimation():
     assert sense(mirrored) < -0.5  # it does tell
     # per triangle at full resolution (the former score): the noise folds them
     assert triangle_orientation_score(verts, faces, verts, faces, noisy) < 0.5
+
+def _symmetric_body():
+    """An ellipsoid with bumps mirrored in x (left-right symmetric), so that its mirror map is a map onto itself."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    dirs = np.asarray(sphere.vertices)
+    bump = lambda centre: np.exp(-8 * np.square(dirs - centre).sum(1))  # noqa: E731
+    radius = 1.0 + 0.25 * (bump([0.6, 0.7, 0.4]) + bump([-0.6, 0.7, 0.4])) + 0.15 * bump([0.0, -0.9, 0.3])
+    return dirs * radius[:, None] * [1.0, 1.6, 0.7], np.asarray(sphere.faces)
+
+
+@pytest.mark.parametrize("flip", ["whole", "upper half"])
+def test_a_refinement_that_flips_its_seed_is_refined_again_with_a_heavier_anchor(monkeypatch, flip):
+    """The spectral stage keeps the seed's sense: when ZoomOut returns a map that reverses the orientation its seed
+    kept (mirrored whole, or in part: limbs swapped on the way, orientation fallen by more than SENSE_DROP), it is
+    refined again with the anchor 2x and 4x heavier, and the first map that keeps the orientation is kept. Here
+    ZoomOut is replaced by one that mirrors the map at the default anchor weight and returns the right map at
+    twice it; a seed that was mirrored already is not refined again."""
+    import ud2e.core.route as route
+    from scipy.spatial import cKDTree
+
+    verts, faces = _symmetric_body()
+    shape = _prepared(verts, faces)
+    mirror = cKDTree(verts).query(verts * [-1.0, 1.0, 1.0])[1]
+    wrong = mirror if flip == "whole" else np.where(verts[:, 1] > 0, mirror, np.arange(len(verts)))
+    real, weights = route.refine_spectrally, []
+
+    def zoomout_that_flips(src, tgt, deformed, settings, **kwargs):
+        refined, info = real(src, tgt, deformed, settings, **kwargs)
+        weight = settings.anchor_weight(False)
+        weights.append(weight)
+        s2t = np.arange(len(verts)) if weight > ANCHOR_WEIGHT else wrong
+        rows = kwargs.get("source_rows")
+        return refined._replace(source_to_target=s2t if rows is None else s2t[rows]), info
+
+    monkeypatch.setattr(route, "refine_spectrally", zoomout_that_flips)
+    outcome = refine_route(shape, shape, shape.verts.copy(), identity_transforms(shape.prepared.nodes.shape[0]),
+                           SpectralSettings(k=16, samples=150))
+    sense = outcome.report["spectral"]["keeps_sense"]
+    assert weights == [ANCHOR_WEIGHT, 2 * ANCHOR_WEIGHT]
+    assert sense["seed_orientation"] > 0.9 and sense["refined_orientation"] < sense["seed_orientation"] - 0.3
+    assert sense["kept_anchor_weight"] == 2 * ANCHOR_WEIGHT
+    assert outcome.report["spectral"]["orientation_score"] > 0.9
+    weights.clear()  # a mirrored seed: nothing to keep
+    refine_route(shape, shape, shape.verts[mirror], identity_transforms(shape.prepared.nodes.shape[0]),
+                 SpectralSettings(k=16, samples=150))
+    assert weights == [ANCHOR_WEIGHT]

@@ -205,6 +205,8 @@ def refine_spectrally(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarr
 # seed kept it is refined again with the anchor weighed SENSE_FACTORS times more, and the first that keeps the
 # orientation is kept (else the one that keeps it best).
 SENSE_FACTORS = (2.0, 4.0)
+SENSE_DROP = 0.3  # ... also one whose orientation fell this far below its seed's (limbs swapped on the way)
+SENSE_GAIN = 0.1  # a heavier anchor's map replaces the first only when it keeps the orientation this much better
 
 
 class _SenseScore:
@@ -239,7 +241,8 @@ def _refine_keeping_sense(src: PreparedShape, tgt: PreparedShape, deformed: np.n
     record = {"seed_orientation": seed, "refined_orientation": first, "anchor_weights_tried": []}
     info["keeps_sense"] = record
     weight = settings.anchor_weight(False)
-    if first >= 0.0 or seed < 0.0 or weight == 0:  # kept, nothing to keep, or plain ZoomOut asked for
+    # kept (not reversed, and not fallen far below its seed's), nothing to keep, or plain ZoomOut asked for
+    if (first >= 0.0 and first >= seed - SENSE_DROP) or seed < 0.0 or weight == 0:
         return refined, info
     best, best_score, best_info = refined, first, info
     for factor in SENSE_FACTORS:
@@ -247,9 +250,9 @@ def _refine_keeping_sense(src: PreparedShape, tgt: PreparedShape, deformed: np.n
         again, again_info = refine_spectrally(src, tgt, deformed, heavier, **kwargs)
         value = sense(again.source_to_target)
         record["anchor_weights_tried"].append({"anchor_weight": weight * factor, "orientation": value})
-        if value > best_score:
+        if value > best_score + SENSE_GAIN:
             best, best_score, best_info = again, value, again_info
-        if value >= 0.0:
+        if value >= max(0.0, seed - SENSE_DROP):
             break
     best_info["keeps_sense"] = record
     record["kept_anchor_weight"] = best_info["anchor_weight"]
@@ -283,7 +286,8 @@ def _fit_to_map(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransfor
                           goals, iterations=FIT_ITERATIONS)
     with torch.no_grad():
         refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
-    info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale}
+    info = {"arap_before": fitted.arap_before / tgt_scale, "arap_after": fitted.arap_after / tgt_scale,
+            "goal_residual_after": fitted.residual_after / tgt_scale}
     return refitted.numpy().astype(np.float64), fitted.transforms, info
 
 

@@ -40,7 +40,7 @@ from ud2e.match.frames import FrameCandidate
 from ud2e.mesh.map_orientation import orientation_score
 from ud2e.mesh.zoomout import anchor_features, nearest_rows, zoomout
 
-__all__ = ["SEEDS", "Candidate", "Screen", "frame_prior", "judge_score", "screen", "screen_score", "shortlist"]
+__all__ = ["SEEDS", "Candidate", "Screen", "frame_belief", "frame_prior", "judge_score", "screen", "screen_score", "shortlist"]
 
 SEEDS = ("network", "identity")
 SCREEN_K = 30  # eigenfunctions of the screen's ZoomOut
@@ -54,7 +54,8 @@ SEED_MARGIN = 0.3  # ... and the identity seed in its frames when it screens thi
 # within 1 cm of the best candidate's in 148-149 pairs (without the ARAP term: 140); the prior decides where two
 # frames fit alike, front and back (docs/BENCHMARKS.md "The judge").
 ARAP_WEIGHT = 2.0
-PRIOR_WEIGHT = 0.3
+PRIOR_WEIGHT = 0.3  # of an input whose estimate is sure
+UNSURE_PRIOR_WEIGHT = 0.1  # of an input whose estimate is not
 SCREEN_PRIOR_WEIGHT = 0.1  # the screen's (a stronger one drops right frames of an unsure source before the route)
 PRIOR_FLOOR = 1e-3
 
@@ -170,6 +171,14 @@ def frame_prior(candidate: Candidate) -> float:
     return max(candidate.source.prior * candidate.target.prior, PRIOR_FLOOR)
 
 
+def frame_belief(candidate: Candidate) -> float:
+    """The judge's weight of the frames' priors: for each input, the log of its frame's prior (at least
+    PRIOR_FLOOR) times PRIOR_WEIGHT where its estimate was sure, UNSURE_PRIOR_WEIGHT where it was not (an
+    unsure estimate's small confidences in the other frames say little)."""
+    return float(sum((PRIOR_WEIGHT if frame.sure else UNSURE_PRIOR_WEIGHT) * np.log(max(frame.prior, PRIOR_FLOOR))
+                     for frame in (candidate.source, candidate.target)))
+
+
 def screen_score(result: Screen, prior: float) -> float:
     """How right a screened map looks: its orientation score (0 without target faces) and its frames' prior."""
     orientation = 0.0 if result.orientation is None else result.orientation
@@ -187,9 +196,9 @@ def shortlist(candidates: list[Candidate], scores: list[float], *, unsure: bool 
     return [0, *elsewhere[:SHORTLIST - 1 + int(unsure)], *alike[:1]]
 
 
-def judge_score(orientation: float | None, arap_ratio: float, prior: float) -> float:
+def judge_score(orientation: float | None, arap_ratio: float, belief: float) -> float:
     """How right a routed map looks: its final orientation score (0 without target faces), less ARAP_WEIGHT
     times how much its ARAP residual exceeds the lowest of the routed ones (`arap_ratio`: the residual over that
-    lowest), plus PRIOR_WEIGHT times the log of its frames' prior."""
+    lowest), plus the weighted log prior of its frames (`frame_belief`)."""
     orientation = 0.0 if orientation is None else orientation
-    return float(orientation - ARAP_WEIGHT * (arap_ratio - 1.0) + PRIOR_WEIGHT * np.log(prior))
+    return float(orientation - ARAP_WEIGHT * (arap_ratio - 1.0) + belief)

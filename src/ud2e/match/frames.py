@@ -43,12 +43,14 @@ class FrameCandidate:
     """One frame to try for an input: where it comes from ("estimate", "alternative 1", "given"), the
     rotation into the network's frame, the estimator's confidence in it (None for a frame it did not name), and
     how likely the estimator makes it (`prior`: its confidence, or for a frame it did not name the probability it
-    left to all of them; 1 for the one given frame of --frame given)."""
+    left to all of them; 1 for the one given frame of --frame given), and whether the input's estimate was sure
+    (at least FRAME_SURE: its prior then counts for more in the judge, `ud2e.match.candidates`)."""
 
     label: str
     rotation: np.ndarray
     confidence: float | None
     prior: float = 1.0
+    sure: bool = True
 
 
 def frame_candidates(estimate, given: np.ndarray, *, judged: bool) -> list[FrameCandidate]:
@@ -93,14 +95,15 @@ def frame_variants(estimate, given: np.ndarray, *, up_given: bool = False) -> li
         given: (3, 3) the rotation its up axis names.
         up_given: the estimate was constrained to a given up axis (only turns about it are candidates).
     """
-    pool = [FrameCandidate("estimate", estimate.rotation, estimate.confidence, estimate.confidence)]
-    pool += [FrameCandidate(f"alternative {n}", rot, conf, conf)
+    sure = estimate.confidence >= FRAME_SURE
+    pool = [FrameCandidate("estimate", estimate.rotation, estimate.confidence, estimate.confidence, sure)]
+    pool += [FrameCandidate(f"alternative {n}", rot, conf, conf, sure)
              for n, (rot, conf) in enumerate(estimate.alternatives, 1)]
     left = max(1.0 - estimate.confidence - sum(conf for _, conf in estimate.alternatives), 0.0)
-    pool.append(FrameCandidate("half-turn", HALF_TURN @ estimate.rotation, None, left))
+    pool.append(FrameCandidate("half-turn", HALF_TURN @ estimate.rotation, None, left, sure))
     if not up_given:
-        pool.append(FrameCandidate("upside down", UPSIDE_DOWN @ estimate.rotation, None, left))
-    pool.append(FrameCandidate("given", given, None, left))
+        pool.append(FrameCandidate("upside down", UPSIDE_DOWN @ estimate.rotation, None, left, sure))
+    pool.append(FrameCandidate("given", given, None, left, sure))
     chosen: list[FrameCandidate] = []
     for candidate in pool:
         if len(chosen) < FRAME_VARIANTS and all(

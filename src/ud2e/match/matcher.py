@@ -45,7 +45,7 @@ from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_res
 from ud2e.core.route import RouteOutcome, pair_spectra, refine_route, refine_spectrally, representative_rows
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.match.candidates import (SEEDS, Candidate, Screen, frame_prior, judge_score, screen,
+from ud2e.match.candidates import (SEEDS, Candidate, Screen, frame_belief, frame_prior, judge_score, screen,
                                    screen_score, shortlist)
 from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, GIVEN_CHECK_CONFIDENCE, SAME_FRAME_DEGREES, FrameCandidate,
                                frame_candidates,
@@ -581,7 +581,7 @@ class Matcher:
         screen_all([Candidate(source0, t, seed) for t in frames[1] for seed in seeds]
                    + ([Candidate(s, target0, "network") for s in frames[0][1:]] if unsure[0] else []))
         candidates = [c for c, _ in screened.values()]
-        priors = [frame_prior(c) for c in candidates]
+        priors, beliefs = [frame_prior(c) for c in candidates], [frame_belief(c) for c in candidates]
         scores = [screen_score(s, prior) for (_, s), prior in zip(screened.values(), priors)]
         chosen = shortlist(candidates, scores, unsure=any(unsure))
         tries = [self._candidate_try(candidates[i], shapes, spectra, pair, options, timings) for i in chosen]
@@ -589,7 +589,7 @@ class Matcher:
         finite = [r for r in residuals if np.isfinite(r)]
         floor = min(finite) if finite else 1.0
         judged = [judge_score(None if t.route is None else t.route.report.get("spectral", {}).get("orientation_score"),
-                              r / floor if np.isfinite(r) else np.inf, priors[i])
+                              r / floor if np.isfinite(r) else np.inf, beliefs[i])
                   for t, r, i in zip(tries, residuals, chosen)]
         order = np.argsort(-np.asarray(judged), kind="stable")
         kept = int(order[0])
@@ -601,12 +601,15 @@ class Matcher:
                 candidates[chosen[kept]], candidates[chosen[rival]], (judged[kept], judged[rival]),
                 tuple(None if t.route is None else t.route.correspondence for t in (tries[kept], tries[rival])),
                 pair.tgt_mesh.verts)
-        report = [{**c.to_report(), "prior": round(priors[n], 6), "screen": screened[c.key][1].to_report(),
-                   "screen_score": round(scores[n], 4)} for n, c in enumerate(candidates)]
+        report = [{**c.to_report(), "prior": round(priors[n], 6), "belief": round(beliefs[n], 4),
+                   "screen": screened[c.key][1].to_report(), "screen_score": round(scores[n], 4)}
+                  for n, c in enumerate(candidates)]
         for t, i, value in zip(tries, chosen, judged):
+            fit = {} if t.route is None else t.route.report.get("fit", {})
             report[i].update({"routed": True, "arap_residual": t.residual, "judge_score": round(value, 4),
                               "orientation_score": None if t.route is None else
-                              t.route.report.get("spectral", {}).get("orientation_score")})
+                              t.route.report.get("spectral", {}).get("orientation_score"),
+                              "goal_residual": fit.get("goal_residual_after"), "map_gap": fit.get("map_gap_after")})
         report[chosen[kept]]["kept"] = True
         return Tried(tries[kept], tries, [candidates[i] for i in chosen], report, warnings)
 

@@ -46,10 +46,12 @@ class MatchOptions:
             `ud2e.core.route.POINT_CLOUD_ANCHOR_WEIGHT` onto a point cloud.
         frame: "estimate" (the default): each input's canonical frame (up and facing) is estimated by the
             bundled frame estimator (`ud2e.core.frame_estimator`), constrained to its up axis where one is
-            given; an uncertain estimate is tried with its alternatives and the given frame, judged by the
-            route (`ud2e.match.frames`); "estimate-turn": every input's up axis is taken as given (Y where
-            none is) and only its turn about it estimated; "given": each input is in the frame its up axis
-            names.
+            given; the estimate, its alternatives, its half-turn, its upside-down flip and the given frame are
+            candidates, each with the network's seed and the identity seed, screened, the best few routed
+            and judged (`ud2e.match.candidates`; with --adapt, --latent-steps or --refine, the network's seed
+            alone); "estimate-turn": every input's up axis is taken as given (Y where none is) and only its
+            turn about it estimated; "given": each input is in the frame its up axis names (both seeds are
+            still judged).
         turns: turns of the target about the vertical to try (1: none; 4: every 90 degrees), each matched by
             the network and scored by its refined map's orientation score; the best is kept (for bodies that
             do not face +Z); each turn is scored cheaply (`Matcher._choose_turn`).

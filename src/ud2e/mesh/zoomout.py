@@ -151,6 +151,7 @@ def refine_map_spectrally(
     anchor: Float[np.ndarray, "V 3"] | None = None, anchor_weight: float = ANCHOR_WEIGHT,
     source_coarse: tuple | None = None, target_coarse: tuple | None = None, both_ways: bool = True,
     source_rows: Int[np.ndarray, " R"] | None = None, bases: tuple[np.ndarray, np.ndarray] | None = None,
+    k_start: int = 4,
 ) -> SpectralMap:
     """Refine a seed map by ZoomOut on Laplace-Beltrami bases of both shapes.
 
@@ -179,6 +180,8 @@ def refine_map_spectrally(
         bases: (phi_source (V, k), phi_target (W, k)) computed before (`SpectralMap.bases` of an earlier
             refinement of the same shapes, in any pose: bases are intrinsic); k then comes from them.
             `SpectralMap.samples` of that refinement can be passed as `samples` (instead of a count) too.
+        k_start: the eigenfunctions ZoomOut starts from (capped at k): a low start is robust to a rough seed,
+            a high one keeps more of a precise seed.
 
     Returns:
         SpectralMap, both directions at full resolution.
@@ -215,7 +218,7 @@ def refine_map_spectrally(
     # The seed on the samples: each target sample's source vertex, moved to the nearest source sample.
     seed_on_samples = cKDTree(source_verts[src_samples]).query(source_verts[seed[tgt_samples]])[1]
     sampled = None if anchors is None else (anchors[0][src_samples], anchors[1][tgt_samples])
-    fmap, _ = zoomout(phi_s[src_samples], phi_t[tgt_samples], seed_on_samples, k_start=min(4, k), step=step,
+    fmap, _ = zoomout(phi_s[src_samples], phi_t[tgt_samples], seed_on_samples, k_start=min(k_start, k), step=step,
                       anchor=sampled)
     seconds["zoomout"] = time.perf_counter() - clock
 
