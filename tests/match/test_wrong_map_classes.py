@@ -3,7 +3,8 @@ route with the bundled models; each test asserts the map's error against the kno
 
 1. A confident wrong frame: a body with both arms raised whose frame the estimator gives upside down with
    confidence 0.96 (what it did on a real arms-raised scan) is matched through its frame variants and judged.
-2. Tries judged by a hair: a crouching body matched onto a standing one in random orientations.
+2. Tries judged by a hair: a crouching body matched onto a standing one in random orientations (the former
+   judge, the ARAP residual alone, kept a worse frame).
 3. A seed that leads into the mirror: the network's prediction replaced by the source mirrored left to right;
    the identity seed is a candidate too, and the judge sees the mirror.
 4. A false warning on real meshes: the demo target QEM-simplified (skinny triangles): the map is right and
@@ -91,6 +92,25 @@ def test_a_confident_upside_down_frame_of_an_arms_raised_body_is_overruled(match
     control._frame_estimator = _UpsideDownTarget(bundled_frame_estimator())
     alone = control.match(source, (target[0] @ rotation.T, target[1]), MatchOptions(picture=False, spectral_k=0))
     assert _error_cm(target[0], alone.correspondence, truth) > 20.0  # the frame it was given is wrong
+
+
+def test_a_crouching_body_onto_a_standing_one_in_random_orientations(matcher):
+    """Class 2: bodies 49 (crouching) and 168 (standing) of `ud2e synth --seed 4 --poses mixed` (the judge's
+    calibration set), made on the small body model, both turned at random: the map is right (measured 2.39 cm;
+    the former route, the ARAP residual alone judging the frames of the unsure crouching estimate: 6.92 cm,
+    warned)."""
+    from ud2e.data import synthetic
+
+    small = body_model.load_body_model("small")
+    seeds = [synthetic.sample_seed(4, i) for i in (49, 168)]
+    posed, _ = synthetic.pose_bodies(small, seeds, [synthetic.draws_hard_pose(s, "mixed") for s in seeds])
+    posed, faces = posed.astype(np.float64), np.asarray(small.faces)
+    target = decimate_mesh(posed[1], faces, 2000)
+    rotations = random_rotations(np.random.default_rng([0, 49, 168]), 2)
+    result = matcher.match((posed[0] @ rotations[0].T, faces), (target.verts @ rotations[1].T, target.faces),
+                           MatchOptions(picture=False))
+    assert _error_cm(target.verts, result.correspondence, target.vertex_map) < 4.0
+    assert not any(DOUBT in w for w in result.report["warnings"])
 
 
 def _mirroring(model):
