@@ -197,3 +197,27 @@ def test_a_refinement_that_flips_its_seed_is_refined_again_with_a_heavier_anchor
     refine_route(shape, shape, shape.verts[mirror], identity_transforms(shape.prepared.nodes.shape[0]),
                  SpectralSettings(k=16, samples=150))
     assert weights == [ANCHOR_WEIGHT]
+
+
+def test_a_provisional_route_completed_equals_the_complete_route():
+    """Candidates are routed provisionally (the final map read at the decimated source's representatives) and the
+    kept one completed: the same map, report and deformation as routing it completely at once."""
+    from ud2e.core.route import complete_route, pair_spectra
+
+    verts, faces, _ = bumpy_body(3)
+    src, tgt = _prepared(verts, faces), _prepared(verts * [1.0, 1.05, 0.95], faces, seed=1)
+    spectra = pair_spectra(src, tgt, 16, 150)
+    identity = identity_transforms(src.prepared.nodes.shape[0])
+    deformed = src.verts - src.center + tgt.center
+    whole = refine_route(src, tgt, deformed, identity, SMALL, spectra=spectra)
+    draft = refine_route(src, tgt, deformed, identity, SMALL, spectra=spectra, provisional=True)
+    assert draft.pending is not None and whole.pending is None
+    edge = np.linalg.norm(verts[faces[:, 0]] - verts[faces[:, 1]], axis=1).mean()
+    apart = np.linalg.norm(tgt.verts[draft.correspondence] - tgt.verts[whole.correspondence], axis=1).mean()
+    assert apart < edge  # each vertex read as its decimated vertex's representative: within an edge
+    done = complete_route(src, tgt, draft, deformed, spectra)
+    np.testing.assert_array_equal(done.correspondence, whole.correspondence)
+    np.testing.assert_allclose(done.deformed, whole.deformed)
+    assert done.report["spectral"]["orientation_score"] == pytest.approx(whole.report["spectral"]["orientation_score"])
+    assert done.report["fit"]["map_gap_after"] == pytest.approx(whole.report["fit"]["map_gap_after"])
+    assert complete_route(src, tgt, whole, deformed, spectra) is whole

@@ -26,7 +26,7 @@ from ud2e.mesh.map_orientation import orientation_score, target_normals
 from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
                                refine_map_through_decimation)
 
-__all__ = ["DEFAULT_SPECTRAL_K", "DEFAULT_SPECTRAL_SAMPLES", "ORIENTATION_DOUBT", "POINT_CLOUD_ANCHOR_WEIGHT",
+__all__ = ["complete_route", "DEFAULT_SPECTRAL_K", "DEFAULT_SPECTRAL_SAMPLES", "ORIENTATION_DOUBT", "POINT_CLOUD_ANCHOR_WEIGHT",
            "RouteOutcome", "SpectralSettings", "refine_route", "refine_spectrally", "representative_rows"]
 
 DEFAULT_SPECTRAL_K = 70  # the default route's eigenfunctions: about 5 s a 7k-vertex pair on 2 threads (README)
@@ -81,6 +81,8 @@ class RouteOutcome(NamedTuple):
         warnings: one line each.
         seconds: {"spectral": ..., "fit": ...}.
         transforms: the node transforms refitted to the map (None when not refitted).
+        pending: with `provisional=True`, what `complete_route` reads the final map from (bases, functional map
+            and anchor rows); None for a complete route.
     """
 
     deformed: np.ndarray
@@ -90,11 +92,13 @@ class RouteOutcome(NamedTuple):
     warnings: list
     seconds: dict
     transforms: NodeTransforms | None = None
+    pending: tuple | None = None
 
 
 def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, transforms: NodeTransforms | None,
                  settings: SpectralSettings, *, tgt_scale: float = 1.0,
-                 spectra: tuple[ShapeSpectrum, ShapeSpectrum] | None = None) -> RouteOutcome:
+                 spectra: tuple[ShapeSpectrum, ShapeSpectrum] | None = None, provisional: bool = False
+                 ) -> RouteOutcome:
     """The default route after the deformation: ZoomOut anchored to the deformed source (`refine_spectrally`);
     with the deformation's node `transforms`, those refitted to the refined map and the map read once more,
     anchored to the refitted deformation. A shape without a usable eigenbasis keeps the network's map, warned.
@@ -107,6 +111,9 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         settings: the spectral refinement's k (> 0), samples and anchor weight.
         tgt_scale: the target's unit scale (report distances in the target's own units).
         spectra: both shapes' eigenfunctions and samples (`pair_spectra`), computed here when not given.
+        provisional: read the final map at the decimated source's representative vertices only, every other
+            vertex taking its decimated vertex's (what judging candidates needs, at a fraction of the cost);
+            `complete_route` reads it at full resolution afterwards.
     """
     network_map = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
     clock = time.perf_counter()
@@ -130,11 +137,17 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         t2s = None  # target -> source then comes from the refitted deformation, like the network's
         at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
         refitted, transforms, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
+        pending = None
         if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
             anchor, weight = None, settings.anchor_weight(len(tgt.faces) == 0)
             if weight > 0:
                 anchor = anchor_features(refitted, src.faces, tgt.verts, weight)
-            correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
+            if provisional:
+                pending = (refined.bases, refined.fmap, anchor)
+                at_rows = read_map(*refined.bases, refined.fmap, anchor, both_ways=False, source_rows=rows)[0]
+                correspondence = at_rows[np.asarray(src.decimation.vertex_map)]
+            else:
+                correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
         # else: refined between decimations (large inputs): the map stays (refined once more, anchored to the
         # refitted deformation, it moved by +0.01 cm on average, at most 0.07, on the first 6 dense targets of
         # benchmarks/scan_robustness.py, for 2.5 s more)
@@ -143,7 +156,26 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
     _score_orientation(report["spectral"], sense, correspondence, network_map)
     seconds["fit"] = time.perf_counter() - clock
     return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds,
-                        transforms if fit else None)
+                        transforms if fit else None, pending if fit else None)
+
+
+def complete_route(src: PreparedShape, tgt: PreparedShape, route: RouteOutcome, network_deformed: np.ndarray,
+                   spectra: tuple[ShapeSpectrum, ShapeSpectrum], *, tgt_scale: float = 1.0) -> RouteOutcome:
+    """A route refined with `provisional=True`, its final map read at every full-resolution source vertex
+    (the orientation scores and map gaps of the report read anew); a complete route is returned as it is.
+    `network_deformed`: the seed's deformed source the route started from."""
+    if route.pending is None:
+        return route
+    clock = time.perf_counter()
+    bases, fmap, anchor = route.pending
+    correspondence = read_map(bases[0], bases[1], fmap, anchor, both_ways=False)[0]
+    report = {**route.report, "spectral": dict(route.report["spectral"]), "fit": dict(route.report["fit"])}
+    report["fit"].update(_map_gaps(network_deformed, route.deformed, tgt.verts[correspondence], tgt_scale))
+    network_map = cKDTree(tgt.verts).query(network_deformed)[1].astype(np.int64)
+    _score_orientation(report["spectral"], _SenseScore(src, tgt, spectra[0]), correspondence, network_map)
+    seconds = {**route.seconds, "fit": route.seconds["fit"] + time.perf_counter() - clock}
+    return route._replace(correspondence=correspondence, report=report, seconds=seconds,
+                          warnings=_orientation_warnings(report["spectral"]), pending=None)
 
 
 SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)

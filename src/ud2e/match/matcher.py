@@ -42,7 +42,8 @@ from ud2e.core.adapt import adapt_network
 from ud2e.core.checkpoint import load_model
 from ud2e.core.inference import (PreparedShape, deform_full_resolution, full_resolution_source_anchors, predict_transforms,
                                  prepare_shape)
-from ud2e.core.route import RouteOutcome, pair_spectra, refine_route, refine_spectrally, representative_rows
+from ud2e.core.route import (RouteOutcome, complete_route, pair_spectra, refine_route, refine_spectrally,
+                             representative_rows)
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
 from ud2e.match.candidates import (SEEDS, Candidate, Screen, frame_belief, frame_prior, judge_score, screen,
@@ -594,6 +595,10 @@ class Matcher:
         order = np.argsort(-np.asarray(judged), kind="stable")
         kept = int(order[0])
         tries[kept] = self._second_pass(tries[kept], candidates[chosen[kept]], spectra, pair, options, timings)
+        clock = time.perf_counter()  # the kept map, read at full resolution (the others were judged at the rows)
+        best = tries[kept]
+        best.route = complete_route(best.src, best.tgt, best.route, best.deformed, spectra, tgt_scale=pair.tgt_scale)
+        timings["fit"] += time.perf_counter() - clock
         rival = int(order[1]) if len(order) > 1 and judged[order[1]] >= judged[kept] - JUDGE_MARGIN else None
         warnings = []
         if rival is not None:
@@ -623,7 +628,7 @@ class Matcher:
             return kept
         clock = time.perf_counter()
         route = refine_route(kept.src, kept.tgt, kept.route.deformed, kept.route.transforms, options.spectral,
-                             tgt_scale=pair.tgt_scale, spectra=spectra)
+                             tgt_scale=pair.tgt_scale, spectra=spectra, provisional=True)
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
         kept.stages["source->target"]["identity"]["second_pass_seconds"] = time.perf_counter() - clock
@@ -667,7 +672,7 @@ class Matcher:
             stages = {"identity": {"chamfer_before": centred, "chamfer_after": centred}}
             timings["deformation"] += time.perf_counter() - clock
         route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=pair.tgt_scale,
-                             spectra=spectra)
+                             spectra=spectra, provisional=True)
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
         return Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, {"source->target": stages},
