@@ -153,7 +153,9 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         # benchmarks/scan_robustness.py, for 2.5 s more)
         report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
         deformed = refitted
-    _score_orientation(report["spectral"], sense, correspondence, network_map)
+    # a provisional map is scored at the representatives themselves: the same score as the complete map's
+    scored = at_rows if fit and pending is not None else correspondence
+    _score_orientation(report["spectral"], sense, scored, network_map)
     seconds["fit"] = time.perf_counter() - clock
     return RouteOutcome(deformed, correspondence, t2s, report, _orientation_warnings(report["spectral"]), seconds,
                         transforms if fit else None, pending if fit else None)
