@@ -34,7 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ud2e.core.inference import PreparedShape
-from ud2e.core.route import SENSE_FACTORS
+from ud2e.core.route import ORIENTATION_DOUBT, SENSE_FACTORS
 from ud2e.core.spectrum import ShapeSpectrum
 from ud2e.match.frames import FrameCandidate
 from ud2e.mesh.map_orientation import orientation_score
@@ -197,8 +197,10 @@ def shortlist(candidates: list[Candidate], scores: list[float], *, unsure: bool 
 
 
 def judge_score(orientation: float | None, arap_ratio: float, belief: float) -> float:
-    """How right a routed map looks: its final orientation score (0 without target faces), less ARAP_WEIGHT
-    times how much its ARAP residual exceeds the lowest of the routed ones (`arap_ratio`: the residual over that
-    lowest), plus the weighted log prior of its frames (`frame_belief`)."""
-    orientation = 0.0 if orientation is None else orientation
-    return float(orientation - ARAP_WEIGHT * (arap_ratio - 1.0) + belief)
+    """How right a routed map looks: how far its final orientation score falls below the doubt threshold
+    (`ud2e.core.route.ORIENTATION_DOUBT`; 0 above it or without target faces: the score sees mirrored and
+    partly mirrored maps, and above the threshold a map turned front to back keeps the orientation as well
+    as a right one), less ARAP_WEIGHT times how much its ARAP residual exceeds the lowest of the routed ones
+    (`arap_ratio`: the residual over that lowest), plus the weighted log prior of its frames (`frame_belief`)."""
+    shortfall = 0.0 if orientation is None else min(orientation - ORIENTATION_DOUBT, 0.0)
+    return float(shortfall - ARAP_WEIGHT * (arap_ratio - 1.0) + belief)
