@@ -206,7 +206,8 @@ def test_another_batch_into_the_same_folder_is_refused_before_any_work(data, tmp
     first = _pairs(tmp_path, data, [("a.ply", "b.ply")])
     assert _run(capsys, data, "--pairs", first, "-o", out, pair=False)[0] == 0
     before = _snapshot(out)
-    other = _pairs(tmp_path, data, [("c.ply", "b.ply")])
+    other = tmp_path / "other.txt"
+    other.write_text(f"{data / 'c.ply'} {data / 'b.ply'}\n")
 
     def refuse(*args, **kwargs):
         raise AssertionError("the model was loaded before the batch was checked")
@@ -215,9 +216,10 @@ def test_another_batch_into_the_same_folder_is_refused_before_any_work(data, tmp
     code, _, err = _run(capsys, data, "--pairs", other, "-o", out, pair=False)
     assert code == 2 and len(err) == 1 and "0000" in err[0] and "--overwrite" in err[0]
     assert _snapshot(out) == before
-    code, _, err = _run(capsys, data, "--pairs", first, "-o", out, "--refine", "2", pair=False)
-    assert code == 2 and "other options" in err[0]  # the same pairs with other options are no earlier result
     monkeypatch.undo()
+    # the same pairs with other options: matched again (tests/cli/test_match_batch_resume.py), not refused
+    code, stdout, err = _run(capsys, data, "--pairs", first, "-o", out, "--refine", "2", pair=False)
+    assert (code, err) == (0, []) and "the options changed since the earlier result; matching it again" in stdout
     code, _, err = _run(capsys, data, "--pairs", other, "-o", out, "--overwrite", pair=False)
     assert (code, err) == (0, [])
     assert json.loads((out / "0000" / "report.json").read_text())["source"] == str(data / "c.ply")

@@ -3,7 +3,7 @@
     ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
                [--latent-steps N] [--refine N] [--spectral K | --network-only] [--up-axis AXIS] [--units U] [--overwrite]
                [--quiet]
-    ud2e match --pairs PAIRS.txt -o OUT [--workers N] [--shard K/N] ...
+    ud2e match --pairs PAIRS.txt -o OUT [--workers N] [--shard K/N | --shard-from-env] ...
 
 One pair writes its result folder at OUT (`ud2e.match.files`); OUT must not exist or be empty, unless
 --overwrite (which replaces only ud2e's own files there). A pairs file writes OUT/0000, OUT/0001, ... with
@@ -15,12 +15,13 @@ upright) are printed on stderr, one line each, and kept in report.json; --quiet 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
 from ud2e.cli.common import UsageError, add_device_argument, add_threads_argument, pick_device, print_warnings
 from ud2e.cli.common import set_threads
-from ud2e.cli.match_batch import index_name, parse_shard, plan_batch, read_pairs, run_batch
+from ud2e.cli.match_batch import index_name, parse_shard, plan_batch, read_pairs, run_batch, shard_from_env
 
 __all__ = ["add_parser", "read_pairs", "run"]
 
@@ -42,13 +43,20 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--pairs", default=None, metavar="FILE",
                    help="file with one 'SOURCE TARGET' per line, instead of SOURCE TARGET; relative paths are "
                         "relative to the pairs file's folder (not the current one), quote paths with spaces, "
-                        "# starts a comment; pairs already done in OUT are skipped (default: no pairs file)")
+                        "# starts a comment; pairs already done in OUT (the same files' bytes, checkpoint and "
+                        "options) are skipped, pairs whose files or options changed matched again (default: no "
+                        "pairs file)")
     p.add_argument("--workers", type=int, default=1,
                    help="with --pairs: match this many pairs at a time, in as many processes sharing the threads "
                         "(the results are those of one process)")
     p.add_argument("--shard", default=None, metavar="K/N",
-                   help="with --pairs: only the pairs K, K+N, K+2N, ... of the file (0-based; e.g. a job array's "
-                        "task K of N), indexed in OUT/index.K-of-N.tsv (default: every pair)")
+                   help="with --pairs: only the pairs K, K+N, K+2N, ... of the file (0-based: K from 0 to N-1; "
+                        "for a job array's task id, which may start at 1, see --shard-from-env), indexed in "
+                        "OUT/index.K-of-N.tsv (default: every pair)")
+    p.add_argument("--shard-from-env", action="store_true",
+                   help="with --pairs: the shard of this task of a job array, from SLURM_ARRAY_TASK_ID, "
+                        "SLURM_ARRAY_TASK_MIN and SLURM_ARRAY_TASK_COUNT (or SGE_TASK_ID, SGE_TASK_FIRST and "
+                        "SGE_TASK_LAST), whatever id the array starts at: --array=1-8 gives shards 0/8 to 7/8")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an earlier result in OUT (only ud2e's own files; anything else is kept); with "
                         "--pairs, redo every pair instead of skipping those already done")
@@ -146,6 +154,18 @@ def _frame(args: argparse.Namespace) -> str:
     return "given" if args.turns > 1 else "estimate"
 
 
+def _shard(args: argparse.Namespace) -> tuple[int, int] | None:
+    """The 0-based shard (K, N) of --shard K/N or --shard-from-env; None for the whole file."""
+    if args.shard is not None and args.shard_from_env:
+        raise UsageError(f"give --shard {args.shard} or --shard-from-env, not both")
+    try:
+        if args.shard_from_env:
+            return shard_from_env(os.environ)
+        return None if args.shard is None else parse_shard(args.shard)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+
+
 def _summary(folder: Path, report: dict) -> str:
     chamfer = report["chamfer"]
     return f"{folder}: chamfer {chamfer['before']:.4g} -> {chamfer['after']:.4g} ({chamfer['units']})"
@@ -171,16 +191,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"no bundled checkpoint at {checkpoint}; pass --checkpoint")
     save_options = {"picture": options.picture, "mesh_format": args.format, "npy": args.npy}
 
-    if args.pairs is None and (args.workers != 1 or args.shard is not None):
-        raise UsageError("--workers and --shard split a batch: they need --pairs FILE")
+    if args.pairs is None and (args.workers != 1 or args.shard is not None or args.shard_from_env):
+        raise UsageError("--workers, --shard and --shard-from-env split a batch: they need --pairs FILE")
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
     if args.pairs is not None:
-        try:
-            shard = None if args.shard is None else parse_shard(args.shard)
-        except ValueError as err:
-            raise UsageError(str(err)) from None
-        jobs = plan_batch(out, read_pairs(args.pairs), options, checkpoint, overwrite=args.overwrite, shard=shard)
+        shard = _shard(args)
+        jobs = plan_batch(out, read_pairs(args.pairs), options, checkpoint, overwrite=args.overwrite, shard=shard,
+                          save_options=save_options)
         # loaded here for one worker, and for forked workers too (they inherit it; spawned ones load their own)
         matcher = Matcher.from_checkpoint(checkpoint, device=device, progress=not args.quiet and args.workers == 1)
         import torch

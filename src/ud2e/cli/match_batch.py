@@ -6,15 +6,26 @@ is quoted as in a shell. Pair k (in line order, counting pairs only) is written 
 
 OUT/index.tsv lists every pair: folder, source, target (absolute paths), line and status ("pending",
 "matched", "done earlier", "failed: ...", "interrupted"); it is rewritten atomically after every pair. A
-second run of the same command skips the pairs already done (a folder holding the result of the same
-source, target, options and checkpoint) and matches the rest, so an interrupted or partly failed batch is
-resumed by running it again. A folder holding anything else stops the batch before any work, unless
+second run of the same command skips the pairs already done and matches the rest, so an interrupted or
+partly failed batch is resumed by running it again.
+
+"Done" is decided by content, not by names: each pair's report.json keeps a resume key ("resume": the SHA-1
+of the source's, the target's, the checkpoint's and the template's bytes, and one of every option that
+changes a written file: the matching options, --no-picture, --format, --npy). A folder holding the result
+of the same source and target paths whose key differs (a mesh edited in place, a checkpoint retrained under
+its old name, an option added) is matched again, its earlier files replaced as --overwrite replaces them
+(only ud2e's own; anything else in the folder stays); so is a result of an older ud2e, which kept no key.
+Each distinct file is read once a run. What does not change a written file is left out of the key (the
+paths of the checkpoint and template, --workers, --threads, --device, --quiet). A folder holding anything
+else (another pair's result, files that are no ud2e result) stops the batch before any work, unless
 --overwrite, which redoes every pair (replacing only ud2e's own files).
 
 `--workers N` matches N pairs at a time in N processes (the model loaded once in each, the threads shared out
 between them); every pair's folder is what one process would write. `--shard K/N` takes the pairs K, K + N,
 K + 2N, ... of the file (pair numbers, and so folder names, stay those of the whole file), so that N jobs of
 a cluster's job array share one pairs file and one OUT; a shard keeps its own index, OUT/index.K-of-N.tsv.
+K is 0-based; `--shard-from-env` reads K and N from a SLURM or SGE job array's variables instead, whether its
+task ids start at 0, at 1 or elsewhere (`shard_from_env`).
 
 Shapes: none.
 """
@@ -22,11 +33,14 @@ Shapes: none.
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
 import os
 import shlex
 import sys
 import time
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ud2e.cli.common import UsageError, print_warnings
@@ -34,6 +48,10 @@ from ud2e.outputs import OutputError, check_output_folder, describe_os_error
 
 INDEX_NAME = "index.tsv"
 INDEX_HEADER = ("folder", "source", "target", "line", "status")
+RESUME_FIELD = "resume"  # the report.json section holding a pair's resume key
+KEY_PARTS = {"source": "the source", "target": "the target", "checkpoint": "the checkpoint",
+             "template": "the template", "options": "the options"}  # each part of the key, in words
+NO_TEMPLATE = "none"  # the template part of the key of a direct match
 
 
 def index_name(shard: tuple[int, int] | None) -> str:
@@ -48,8 +66,101 @@ def parse_shard(text: str) -> tuple[int, int]:
     except ValueError:
         raise ValueError(f"--shard must be K/N, e.g. 0/4, got {text!r}") from None
     if not (n >= 1 and 0 <= k < n):
-        raise ValueError(f"--shard K/N needs 0 <= K < N, got {text!r}")
+        raise ValueError(f"--shard K/N needs 0 <= K < N, got {text!r} (K is 0-based; for a job array's task id "
+                         "that may start at 1, give --shard-from-env)")
     return k, n
+
+
+def _array_integers(environ: Mapping[str, str], required: tuple[str, ...], optional: tuple[str, ...] = ()
+                    ) -> dict[str, int]:
+    """The job array variables `required` (all) and `optional` (those set) as integers; ValueError otherwise."""
+    missing = [name for name in required if not environ.get(name, "").strip()]
+    if missing:
+        raise ValueError(f"--shard-from-env: {' and '.join(missing)} not set (is this a task of a job array?)")
+    values = {}
+    for name in (*required, *optional):
+        text = environ.get(name, "").strip()
+        if not text:
+            continue
+        try:
+            values[name] = int(text)
+        except ValueError:
+            raise ValueError(f"--shard-from-env: {name} must be an integer, got {text!r} (is this a task of a job "
+                             "array?)") from None
+    return values
+
+
+def _task_shard(task: int, first: int, step: int, count: int, last: int | None, names: str) -> tuple[int, int]:
+    """Task id `task` of the array `first`, `first + step`, ... (`count` ids, the last `last` when known) as
+    the 0-based shard (K, N); ValueError naming the variables (`names`) when they do not fit together."""
+    if step < 1 or count < 1:
+        raise ValueError(f"--shard-from-env: {names}: the array needs a step and a count of at least 1")
+    if last is not None and first + (count - 1) * step != last:
+        raise ValueError(f"--shard-from-env: {names}: {count} ids from {first} in steps of {step} do not end at "
+                         f"{last}; an array of listed ids (--array=1,4,9) has no shard number: give --shard K/N")
+    k, off = divmod(task - first, step)
+    if off or not 0 <= k < count:
+        raise ValueError(f"--shard-from-env: {names}: task id {task} is not one of the {count} ids from {first} in "
+                         f"steps of {step}")
+    return k, count
+
+
+def shard_from_env(environ: Mapping[str, str]) -> tuple[int, int]:
+    """The 0-based shard (K, N) of this task of a job array, from its scheduler's variables.
+
+    SLURM: K = (SLURM_ARRAY_TASK_ID - SLURM_ARRAY_TASK_MIN) / SLURM_ARRAY_TASK_STEP (1 when not set),
+    N = SLURM_ARRAY_TASK_COUNT, checked against SLURM_ARRAY_TASK_MAX when set; so `--array=1-8` and
+    `--array=0-7` alike give shards 0..7 of 8. SGE: K = (SGE_TASK_ID - SGE_TASK_FIRST) / SGE_TASK_STEPSIZE,
+    N = (SGE_TASK_LAST - SGE_TASK_FIRST) // SGE_TASK_STEPSIZE + 1. PBS tells a task its index
+    (PBS_ARRAY_INDEX) but not the array's size, so it takes `--shard K/N`.
+
+    Raises:
+        ValueError: no job array in `environ`, or its variables missing, not integers or inconsistent (an
+            array of listed ids, a task id outside the range); one line naming them.
+    """
+    if environ.get("SLURM_ARRAY_TASK_ID", "").strip():
+        names = ("SLURM_ARRAY_TASK_ID", "SLURM_ARRAY_TASK_MIN", "SLURM_ARRAY_TASK_COUNT")
+        v = _array_integers(environ, names, ("SLURM_ARRAY_TASK_MAX", "SLURM_ARRAY_TASK_STEP"))
+        step = v.get("SLURM_ARRAY_TASK_STEP", 1)
+        described = ", ".join(f"{name}={value}" for name, value in v.items())
+        return _task_shard(v[names[0]], v[names[1]], step, v[names[2]], v.get("SLURM_ARRAY_TASK_MAX"), described)
+    if environ.get("SGE_TASK_ID", "").strip():
+        names = ("SGE_TASK_ID", "SGE_TASK_FIRST", "SGE_TASK_LAST")
+        v = _array_integers(environ, names, ("SGE_TASK_STEPSIZE",))
+        step = v.get("SGE_TASK_STEPSIZE", 1)
+        described = ", ".join(f"{name}={value}" for name, value in v.items())
+        if step < 1 or v[names[2]] < v[names[1]]:
+            raise ValueError(f"--shard-from-env: {described}: the array needs a step of at least 1 and its last "
+                             "id at or after its first")
+        count = (v[names[2]] - v[names[1]]) // step + 1
+        return _task_shard(v[names[0]], v[names[1]], step, count, None, described)
+    pbs = next((name for name in ("PBS_ARRAY_INDEX", "PBS_ARRAYID") if environ.get(name, "").strip()), None)
+    if pbs is not None:
+        raise ValueError(f"--shard-from-env: PBS sets {pbs} but not the array's size; give --shard "
+                         f"$(({pbs} - FIRST))/N instead (FIRST: the array's first index)")
+    raise ValueError("--shard-from-env: no job array task in the environment (SLURM_ARRAY_TASK_ID or SGE_TASK_ID "
+                     "not set); give --shard K/N, or run it as a task of a job array")
+
+
+def file_sha1(path: str | os.PathLike[str]) -> str | None:
+    """SHA-1 of a file's bytes (read in 1 MiB blocks); None when it cannot be read (the match then says why)."""
+    digest = hashlib.sha1()
+    try:
+        with open(path, "rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                digest.update(block)
+    except OSError:
+        return None
+    return digest.hexdigest()
+
+
+def options_sha1(options, save_options: dict) -> str:
+    """SHA-1 of every option that changes a pair's written files: the matching options (with --no-picture),
+    --format and --npy. The template's path is left out (its bytes are a part of the key of their own)."""
+    fields = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items() if k != "template"}
+    written = {"mesh_format": save_options.get("mesh_format"), "npy": bool(save_options.get("npy"))}
+    text = json.dumps({"options": fields, "save": written}, sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()
 
 
 @dataclass
@@ -61,6 +172,8 @@ class PairJob:
     target: Path
     line: int
     status: str = "pending"
+    key: dict[str, str | None] = field(default_factory=dict)  # the resume key (KEY_PARTS), kept in report.json
+    reason: str = ""  # why a pair whose folder holds its earlier result is matched again
 
 
 def read_pairs(path: str | os.PathLike[str]) -> list[tuple[Path, Path, int]]:
@@ -96,32 +209,54 @@ def read_pairs(path: str | os.PathLike[str]) -> list[tuple[Path, Path, int]]:
     return pairs
 
 
-def _comparable(options: dict) -> dict:
-    return {k: v for k, v in options.items() if k != "picture"}  # the picture does not change the result
+def _same_pair(report: dict, job: PairJob) -> bool:
+    return report.get("source") == str(job.source) and report.get("target") == str(job.target)
 
 
-def _same_job(report: dict, job: PairJob, options, checkpoint: Path) -> bool:
-    from ud2e.match.options import MatchOptions
+def _key_changes(report: dict, job: PairJob) -> str | None:
+    """None when the earlier result's resume key is the job's; else why it is matched again ("" when a file
+    of the job cannot be read: its match fails and says so)."""
+    if any(value is None for value in job.key.values()):
+        return ""
+    earlier = report.get(RESUME_FIELD)
+    if not isinstance(earlier, dict):
+        return "the earlier result keeps no resume key (an older ud2e)"
+    changed = [words for part, words in KEY_PARTS.items() if earlier.get(part) != job.key[part]]
+    return f"{' and '.join(changed)} changed since the earlier result" if changed else None
 
-    mine = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()}
-    theirs = {**asdict(MatchOptions()), **report.get("options", {})}
-    return (report.get("source") == str(job.source) and report.get("target") == str(job.target)
-            and _comparable(theirs) == _comparable(mine)
-            and report.get("checkpoint", {}).get("path") == str(checkpoint))
+
+def resume_key(job: PairJob, options, checkpoint: Path, digest: Callable[[Path], str | None],
+               options_digest: str) -> dict[str, str | None]:
+    """The resume key of a pair (KEY_PARTS): its files' SHA-1s by `digest` (None: unreadable), `options_digest`."""
+    template = NO_TEMPLATE if options.template is None else digest(Path(os.path.abspath(options.template)))
+    return {"source": digest(job.source), "target": digest(job.target), "checkpoint": digest(checkpoint),
+            "template": template, "options": options_digest}
 
 
 def plan_batch(out: Path, pairs: list[tuple[Path, Path, int]], options, checkpoint: Path, *,
-               overwrite: bool, shard: tuple[int, int] | None = None) -> list[PairJob]:
+               overwrite: bool, shard: tuple[int, int] | None = None, save_options: dict | None = None
+               ) -> list[PairJob]:
     """Decide, before any work, what happens to every pair (of `shard`, if given); refuse a batch that would
     lose anything.
+
+    A pair is "done earlier" when its folder holds the result of the same source and target whose resume key
+    (report.json's "resume") is the pair's key now: the bytes of its files and checkpoint, and its options
+    and `save_options`. Each distinct file is hashed once, here, before any match reads it: a file edited
+    while the batch runs is matched again by the next run. A result of the same pair with another key is
+    matched again (`PairJob.reason` says why).
 
     Raises:
         OutputError: OUT cannot be written, holds files that are no ud2e batch, or a pair's folder holds
             something other than that pair's result (without `overwrite`).
     """
+    import functools
+
     from ud2e.match.files import earlier_report
 
     check_output_folder(out, overwrite=True, option="-o")
+    digest = functools.cache(file_sha1)  # a batch names the same meshes and checkpoint many times
+    checkpoint = Path(os.path.abspath(checkpoint))
+    options_digest = options_sha1(options, save_options or {})
     is_batch = out.is_dir() and any(out.glob("index*.tsv"))
     if out.is_dir() and not overwrite and not is_batch and any(out.iterdir()):
         raise OutputError(f"-o {out} already holds files and no {INDEX_NAME} (not a ud2e batch); give --overwrite "
@@ -130,17 +265,21 @@ def plan_batch(out: Path, pairs: list[tuple[Path, Path, int]], options, checkpoi
     k, n = shard or (0, 1)
     for index, (source, target, line) in list(enumerate(pairs))[k::n]:
         job = PairJob(out / f"{index:04d}", Path(os.path.abspath(source)), Path(os.path.abspath(target)), line)
+        job.key = resume_key(job, options, checkpoint, digest, options_digest)
         if job.folder.exists() and not job.folder.is_dir():
             raise OutputError(f"{job.folder} (pair of line {line}) is a file, not a folder; move it away")
-        if job.folder.is_dir() and any(job.folder.iterdir()):
+        if job.folder.is_dir() and any(job.folder.iterdir()) and not overwrite:
             report = earlier_report(job.folder)
-            if report is not None and _same_job(report, job, options, checkpoint) and not overwrite:
-                job.status = "done earlier"
-            elif not overwrite:
-                what = (f"the result of {report.get('source')} -> {report.get('target')} with other options or "
-                        "checkpoint" if report is not None else "files that are not a ud2e result")
+            if report is None or not _same_pair(report, job):
+                what = (f"the result of {report.get('source')} -> {report.get('target')}" if report is not None
+                        else "files that are not a ud2e result")
                 raise OutputError(f"{job.folder} (pair of line {line}) holds {what}; give --overwrite to redo every "
                                   "pair, or choose another -o")
+            changes = _key_changes(report, job)
+            if changes is None:
+                job.status = "done earlier"
+            else:
+                job.reason = changes
         jobs.append(job)
     return jobs
 
@@ -166,6 +305,7 @@ def match_pair(matcher, job: PairJob, options, *, overwrite: bool, save_options:
     "warnings", "chamfer" (of a match)."""
     try:
         result = matcher.match(job.source, job.target, options)
+        result.report[RESUME_FIELD] = dict(job.key)  # what the next run compares (`plan_batch`)
         result.save(job.folder, overwrite=overwrite or job.folder.is_dir(), **save_options)
     except ValueError as err:
         message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
@@ -297,6 +437,8 @@ def run_batch(matcher, jobs: list[PairJob], out: Path, options, *, overwrite: bo
             earlier += 1
             print(f"{job.folder}: done earlier, skipped")
         else:
+            if job.reason:
+                print(f"{job.folder}: {job.reason}; matching it again")
             todo.append((number, job))
     interrupted: list[int] = []
     started_at = time.time() - 1.0  # file times are at least this late for what this run writes
