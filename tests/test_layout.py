@@ -1,5 +1,7 @@
 """The package layout keeps its floors: every `ud2e` import, lazy ones included, points down, never sideways
-between flows (docs/ARCHITECTURE.md, "The folders and the data flow")."""
+between flows (docs/ARCHITECTURE.md, "The folders and the data flow"). `match` is the matching engine the other
+flows measure and learn from (evaluate's default route, the self-training teacher): they may stand on it, it
+on none of them."""
 
 import ast
 import importlib
@@ -41,8 +43,10 @@ def allowed(floor: str) -> set[str]:
         return LAYERS | {"config", "__version__"}
     if floor == "core":
         return LAYERS | {"core", "config"}
+    if floor == "match":
+        return LAYERS | {"core", "config", "outputs", "match"}
     if floor in FLOWS:
-        return LAYERS | {"core", "config", "outputs", floor}
+        return LAYERS | {"core", "config", "outputs", "match", floor}
     if floor == "experiments":
         return LAYERS | FLOWS | {"core", "config", "outputs", "experiments"}
     if floor == "__main__":
@@ -71,7 +75,8 @@ def test_the_checker_sees_lazy_and_sideways_imports(tmp_path):
     module = tmp_path / "m.py"
     module.write_text("def f():\n    from ud2e.train.loop import train\n    import ud2e.core.route\n")
     assert ud2e_imports(module) == {"ud2e.train.loop", "ud2e.core.route"}
-    assert "train" not in allowed("match") and "match" not in allowed("evaluate") and "core" not in allowed("mesh")
+    assert "train" not in allowed("match") and "evaluate" not in allowed("match") and "core" not in allowed("mesh")
+    assert "train" not in allowed("evaluate") and "evaluate" not in allowed("train") and "apps" not in allowed("train")
 
 
 def test_the_root_holds_only_the_shared_modules():

@@ -185,8 +185,11 @@ class TrainConfig:
         seed: seeds the initial weights and the pair stream.
         teacher_cycle_tolerance: with a teacher (`losses.correspondence` > 0), metres: a vertex whose round
             trip through the teacher's maps lands farther than this from itself gets no goal
-            (`ud2e.train.teacher.TeacherFilter`).
-        teacher_min_orientation: with a teacher, pairs whose map scores below this orientation get no goals.
+            (`ud2e.train.teacher.TeacherFilter`, whose defaults these are).
+        teacher_min_orientation: with a teacher, pairs whose map scores below this orientation get no goals;
+            None (the default): the route's doubt threshold (`ud2e.core.route.ORIENTATION_DOUBT`), so the
+            teacher keeps the maps `ud2e match` would not doubt (the former 0.5 was set on the former
+            per-triangle orientation score; see `TeacherFilter`).
     """
 
     steps: int = 20000
@@ -210,13 +213,18 @@ class TrainConfig:
     near_pairs_until: int = 0
     self_pairs: float = 0.0
     teacher_cycle_tolerance: float = 0.03
-    teacher_min_orientation: float = 0.5
+    teacher_min_orientation: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.teacher_cycle_tolerance) and self.teacher_cycle_tolerance >= 0):
             raise ValueError(f"TrainConfig.teacher_cycle_tolerance must be >= 0, got {self.teacher_cycle_tolerance!r}")
-        if not math.isfinite(self.teacher_min_orientation):
-            raise ValueError(f"TrainConfig.teacher_min_orientation must be finite, got {self.teacher_min_orientation!r}")
+        orientation = self.teacher_min_orientation  # a file's value arrives unconverted (an optional number)
+        if orientation is not None and (isinstance(orientation, bool) or not isinstance(orientation, (int, float))
+                                        or not math.isfinite(orientation)):
+            raise ValueError(f"TrainConfig.teacher_min_orientation must be a finite number or null, "
+                             f"got {orientation!r}")
+        if isinstance(orientation, int):
+            object.__setattr__(self, "teacher_min_orientation", float(orientation))
         _check_positive(self, "steps", "pairs_per_step", "batch_pairs", "cycle_patience", "val_every", "val_pairs",
                         "checkpoint_every", "log_every")
         if not (math.isfinite(self.lr) and self.lr > 0):

@@ -14,7 +14,7 @@ import torch
 
 from tests.synthetic_pairs import assert_same_weights, model_weights, tiny_config
 from ud2e.config import save_config
-from ud2e.train.loop import _broadcast_float
+from ud2e.train.ranks import broadcast_float
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -82,9 +82,9 @@ def test_replicas_trained(ddp_run):
 def test_broadcast_float_uses_the_given_device(monkeypatch):
     seen = []
     monkeypatch.setattr(torch.distributed, "broadcast", lambda t, src: seen.append((t.device, t.dtype, src)))
-    assert _broadcast_float(0.25, 1, torch.device("meta")) == 0.25 and not seen  # one process: no collective
+    assert broadcast_float(0.25, 1, torch.device("meta")) == 0.25 and not seen  # one process: no collective
     with pytest.raises(RuntimeError, match="meta"):  # a meta tensor has no value to read back, but it was sent
-        _broadcast_float(0.25, 2, torch.device("meta"))
+        broadcast_float(0.25, 2, torch.device("meta"))
     assert seen == [(torch.device("meta"), torch.float64, 0)]
 
 

@@ -2,7 +2,7 @@
 
     ud2e self-train --data SPEC --out RUNS [--rounds R] [--pairs P] [--steps S] [--config FILE]
 
-Round r caches the default route's maps of P new training pairs, seeded by round r - 1's network (round 1:
+Round r caches `ud2e match`'s maps of P new training pairs, seeded by round r - 1's network (round 1:
 --checkpoint, the bundled model by default), then trains S steps with the correspondence term on every round's
 maps, from round r - 1's weights (round 1: --init, random by default). The same command after a kill resumes
 where it stopped; a larger --rounds adds rounds.
@@ -16,7 +16,7 @@ from ud2e.cli.common import UsageError, add_device_argument, pick_device, set_th
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    p = sub.add_parser("self-train", help="train on the default route's own maps, in rounds (self-training)")
+    p = sub.add_parser("self-train", help="train on ud2e match's own maps, in rounds (self-training)")
     p.add_argument("--data", required=True, help="the training dataset spec (as ud2e train --data)")
     p.add_argument("--val-data", default=None,
                    help="validation dataset spec (default: hold out the last tenth of --data, as ud2e train)")

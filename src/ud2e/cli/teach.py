@@ -2,9 +2,9 @@
 
     ud2e teach --data SPEC --out CACHE [--checkpoint CKPT] [--pairs N] [--seed S] [--workers W]
 
-Runs `ud2e match`'s default route (no ground truth) on N seeded random pairs of the training shapes and writes
-the resumable cache described in ud2e.train.teacher; running the same command again after a kill makes only
-the missing shards. `ud2e train --teacher CACHE` then trains with the correspondence term on its maps.
+Runs what `ud2e match --frame given --units m` runs (no ground truth) on N seeded random pairs of the training
+shapes and writes the resumable cache described in ud2e.train.teacher; running the same command again after a
+kill makes only the missing shards. `ud2e train --teacher CACHE` then trains with the correspondence term on its maps.
 """
 
 from __future__ import annotations
@@ -24,8 +24,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="the network that seeds the route (default: the bundled model)")
     p.add_argument("--pairs", type=int, default=2000, help="ordered pairs of distinct training shapes")
     p.add_argument("--seed", type=int, default=0, help="seed of the pairs and hierarchies (a new round: a new seed)")
-    p.add_argument("--spectral", type=int, default=70, metavar="K", help="the route's eigenfunctions")
-    p.add_argument("--spectral-samples", type=int, default=1000, help="the route's ZoomOut samples")
+    p.add_argument("--spectral", type=int, default=None, metavar="K",
+                   help="the route's eigenfunctions (default: ud2e match's)")
+    p.add_argument("--spectral-samples", type=int, default=None,
+                   help="the route's ZoomOut samples (default: ud2e match's)")
     p.add_argument("--workers", type=int, default=1, help="worker processes, one torch thread each")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -38,9 +40,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise UsageError(f"--workers must be >= 1, got {args.workers}")
+    given = (("spectral_k", args.spectral), ("spectral_samples", args.spectral_samples))
+    route = {name: value for name, value in given if value is not None}  # the others: ud2e match's defaults
     try:
-        settings = TeacherSettings(pairs=args.pairs, seed=args.seed, spectral_k=args.spectral,
-                                   spectral_samples=args.spectral_samples)
+        settings = TeacherSettings(pairs=args.pairs, seed=args.seed, **route)
     except ValueError as err:
         raise UsageError(f"--{str(err).replace('_', '-')}") from None
     checkpoint = args.checkpoint or str(default_checkpoint())

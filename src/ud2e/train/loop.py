@@ -5,33 +5,32 @@ stops improving (on the validation pairs, or on the training pairs when there ar
 `cycle_max_fraction` of the steps, phase "chamfer" drops it (section 4.2 of the paper).
 
 A run directory holds `config.json`, `checkpoint.pt` (written atomically, see ud2e.core.checkpoint), `log.csv`
-(one row per `log_every` steps with the pairs seen so far by all ranks together and every loss term), TensorBoard events under `tb/` and, with validation
-data, `validation.jsonl`. The pair stream is a pure function of (seed, rank, pair number) and the checkpoint
-holds weights, optimizer, step, phase tracker, random-number states and the partly filled log window, so a
-run killed at any moment and resumed with `resume=True` ends with exactly the weights of an uninterrupted run.
+(one row per `log_every` steps with the pairs seen so far by all ranks together and every loss term),
+TensorBoard events under `tb/` and, with validation data, `validation.jsonl` (`ud2e.train.run_log`). The pair
+stream is a pure function of (seed, rank, pair number) and the checkpoint holds weights, optimizer, step, phase
+tracker (`ud2e.train.phases`), random-number states and the partly filled log window, so a run killed at any
+moment and resumed with `resume=True` ends with exactly the weights of an uninterrupted run.
 
 Under `torchrun` (WORLD_SIZE > 1) the same function trains with DistributedDataParallel (NCCL on GPUs, gloo
 on CPUs): one shard of the shapes per rank, gradients averaged, validation and checkpoints on rank 0 only,
 the phase decision broadcast from rank 0, and BatchNorm buffers broadcast from rank 0 at the end so that
-every replica ends identical.
+every replica ends identical (`ud2e.train.ranks`).
 
 Shapes: each step reads one (source, target) pair of `PreparedBatch` per `pairs_per_step`.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from contextlib import nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 import torch.distributed as dist
@@ -40,160 +39,18 @@ from torch.utils.data import DataLoader
 
 from ud2e.config import RunConfig, TrainConfig, save_config
 from ud2e.core.checkpoint import capture_rng, load_checkpoint, remove_stale_temporaries, restore_rng, save_checkpoint
-from ud2e.core.objective import TERMS, compute_objective
+from ud2e.core.objective import compute_objective
 from ud2e.nn.model import UD2ENet, count_parameters
 from ud2e.train.goals import GoalSource
 from ud2e.train.pair_stream import PairStream, identity_collate, worker_init
+from ud2e.train.phases import PHASES, PhaseTracker
+from ud2e.train.ranks import broadcast_float, gather_over_ranks, mean_over_ranks, setup_distributed
+from ud2e.train.run_log import LOG_COLUMNS, LOGGED, RunLog, read_rows
 from ud2e.train.validation import ValidationSet, validate
 
-LOG_COLUMNS = ("step", "pairs", "phase", "time_s", *TERMS, "total")
+__all__ = ["CHECKPOINT_NAME", "LOG_COLUMNS", "PHASES", "PhaseTracker", "learning_rate", "train"]
+
 CHECKPOINT_NAME = "checkpoint.pt"
-PHASES = ("cycle", "chamfer")
-_LOGGED = (*TERMS, "total")
-
-
-@dataclass
-class PhaseTracker:
-    """Decides when the cycle phase ends.
-
-    The cycle phase ends at the first check at or after `cycle_min_steps` where the cycle term has not
-    improved by 0.5% on its best value for `cycle_patience` checks in a row, and at the latest at the first
-    check at or after `cycle_max_fraction * steps`. Once "chamfer", it stays so. Checks before
-    `cycle_min_steps` are not counted: the network starts at the identity, where the cycle term is 0, so
-    it first rises while the deformations grow, and "stops decreasing" only means something afterwards.
-
-    Attributes:
-        phase: "cycle" or "chamfer".
-        best: best cycle value seen so far.
-        bad_checks: checks in a row without improvement.
-    """
-
-    phase: str = "cycle"
-    best: float = math.inf
-    bad_checks: int = 0
-
-    def update(self, step: int, cycle_value: float, train: TrainConfig) -> str:
-        """Record the cycle term measured at `step`; returns the phase for the following steps.
-
-        Args:
-            step: optimizer steps taken.
-            cycle_value: the cycle term (a non-finite value counts as no improvement).
-            train: the schedule (patience, minimum and maximum length of the cycle phase).
-        """
-        if self.phase != "cycle":
-            return self.phase
-        if step < train.cycle_min_steps:
-            return self.phase
-        if math.isfinite(cycle_value) and cycle_value < self.best * 0.995:
-            self.best, self.bad_checks = float(cycle_value), 0
-        else:
-            self.bad_checks += 1
-        patience_over = step >= train.cycle_min_steps and self.bad_checks >= train.cycle_patience
-        if patience_over or step >= train.cycle_max_fraction * train.steps:
-            self.phase = "chamfer"
-        return self.phase
-
-    def state(self) -> dict[str, Any]:
-        """Plain values for a checkpoint."""
-        return {"phase": self.phase, "best": float(self.best), "bad_checks": int(self.bad_checks)}
-
-    @classmethod
-    def from_state(cls, state: dict[str, Any]) -> PhaseTracker:
-        """Inverse of `state` (ValueError for a malformed one)."""
-        if not isinstance(state, dict) or state.get("phase") not in PHASES:
-            raise ValueError(f"phase tracker state must name a phase in {PHASES}, got {state!r}")
-        return cls(phase=state["phase"], best=float(state["best"]), bad_checks=int(state["bad_checks"]))
-
-
-def _setup_distributed(device: torch.device | None) -> tuple[int, int, torch.device, bool]:
-    """(rank, world size, device of this rank, whether we created the process group)."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if device is None:
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if world <= 1:
-        return 0, 1, device, False
-    created = not dist.is_initialized()
-    if device.type == "cuda":
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-        torch.cuda.set_device(device)
-    if created:
-        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
-    return dist.get_rank(), dist.get_world_size(), device, created
-
-
-def _broadcast_float(value: float, world: int, device: torch.device) -> float:
-    """Rank 0's value on every rank (the tensor lives on `device`: NCCL only moves CUDA tensors)."""
-    if world <= 1:
-        return value
-    t = torch.tensor([value if math.isfinite(value) else math.inf], dtype=torch.float64, device=device)
-    dist.broadcast(t, src=0)
-    return float(t.item())
-
-
-def _mean_over_ranks(row: dict[str, float], world: int, device: torch.device) -> dict[str, float]:
-    if world <= 1:
-        return row
-    t = torch.tensor([row[name] for name in _LOGGED], dtype=torch.float64, device=device)
-    dist.all_reduce(t)
-    return {name: float(v) / world for name, v in zip(_LOGGED, t.tolist())}
-
-
-def _gather_windows(window: dict[str, float], world: int, device: torch.device) -> list[dict[str, float]]:
-    """The partly filled log window of every rank, rank by rank (what each must resume with)."""
-    if world <= 1:
-        return [dict(window)]
-    mine = torch.tensor([window[name] for name in _LOGGED], dtype=torch.float64, device=device)
-    gathered = [torch.empty_like(mine) for _ in range(world)]
-    dist.all_gather(gathered, mine)
-    return [{name: float(v) for name, v in zip(_LOGGED, t.tolist())} for t in gathered]
-
-
-def _read_rows(path: Path) -> list[dict[str, str]]:
-    """Complete rows of a CSV log (a row cut short by a kill has missing fields and is dropped)."""
-    if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        rows = list(reader)
-        header = reader.fieldnames or []
-    good = []
-    for row in rows:
-        for column in LOG_COLUMNS:  # a log written before a term existed: that term read 0 then
-            if column not in header and None not in row:
-                row[column] = "0"
-        if None in row or any(row.get(c) in (None, "") for c in LOG_COLUMNS):
-            continue
-        try:
-            int(row["step"])
-        except ValueError:
-            continue
-        good.append(row)
-    return good
-
-
-def _trim_logs(out: Path, step: int) -> None:
-    """Drop log rows past the checkpoint, so that after a resume every step is logged exactly once."""
-    log = out / "log.csv"
-    if log.exists():
-        rows = [r for r in _read_rows(log) if int(r["step"]) <= step]
-        tmp = log.with_name(".log.csv.tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=LOG_COLUMNS)
-            writer.writeheader()
-            writer.writerows(rows)
-        os.replace(tmp, log)
-    val = out / "validation.jsonl"
-    if val.exists():
-        kept = []
-        for line in val.read_text().splitlines():
-            try:
-                if json.loads(line)["step"] <= step:
-                    kept.append(line + "\n")
-            except (json.JSONDecodeError, KeyError, TypeError):
-                continue
-        tmp = val.with_name(".validation.jsonl.tmp")
-        tmp.write_text("".join(kept))
-        os.replace(tmp, val)
 
 
 def _resolve_config(config: RunConfig, state: dict | None, steps: int | None, workers: int | None) -> RunConfig:
@@ -253,6 +110,9 @@ def train(
 ) -> dict[str, Any]:
     """Train (or resume) a run in `out_dir`.
 
+    The stages: the run set up (`_set_up`), the network and its optimizer (`_load_trainee`), the data
+    (`_load_data`), the steps with their logs, validations and checkpoints (`_train_steps`), the end (`_finish`).
+
     Args:
         config: the run's configuration (saved as `out_dir/config.json`); ignored when resuming, where the
             checkpoint's own configuration is used.
@@ -286,6 +146,55 @@ def train(
     Raises:
         ValueError: resume without a checkpoint, a fresh run over an existing one, a bad checkpoint.
     """
+    run = _set_up(config, out_dir, steps=steps, until=until, workers=workers, resume=resume, init=init,
+                  device=device, goals=goals)
+    trainee = _load_trainee(run, progress)
+    data = _load_data(run, trainee.start, dataset, val_dataset, goals)
+    done = _train_steps(run, trainee, data, max_seconds=max_seconds, progress=progress)
+    _finish(run, trainee.model, on_finish)
+    seconds = time.perf_counter() - done.started
+    pairs_per_second = (done.step - trainee.start) * run.pairs_per_step / seconds if seconds > 0 else 0.0
+    return {"step": done.step, "phase": trainee.tracker.phase, "seconds": done.elapsed_before + seconds,
+            "pairs_per_second": pairs_per_second, **done.last}
+
+
+# ------------------------------------------------------------------------------------------------ stages
+
+
+@dataclass(frozen=True)
+class _Run:
+    """Where and how a run trains: its folder, its resolved config, what it starts from and its rank.
+
+    Attributes:
+        out: the run directory; checkpoint: its checkpoint file.
+        config: the run's configuration (the checkpoint's own when resuming, with the overrides).
+        state: the checkpoint resumed (None: a fresh run); init_weights: a fresh run's initial weights, or None.
+        stop: the last step this call trains (`until`, else the schedule's end).
+        rank, world, device: this process's rank, the number of ranks and the rank's device.
+        created_group: whether this call created the process group (and so destroys it).
+    """
+
+    out: Path
+    checkpoint: Path
+    config: RunConfig
+    state: dict | None
+    init_weights: dict[str, Tensor] | None
+    stop: int
+    rank: int
+    world: int
+    device: torch.device
+    created_group: bool
+
+    @property
+    def pairs_per_step(self) -> int:
+        """Pairs of the shared stream one step reads, all ranks together."""
+        tc = self.config.train
+        return tc.pairs_per_step * tc.batch_pairs * self.world
+
+
+def _set_up(config: RunConfig, out_dir: str | Path, *, steps: int | None, until: int | None, workers: int | None,
+            resume: bool, init: str | Path | None, device: torch.device | None, goals: GoalSource | None) -> _Run:
+    """Check the call, read the checkpoint resumed, join the ranks and write the run's config (rank 0)."""
     out = Path(out_dir)
     ckpt_path = out / CHECKPOINT_NAME
     state = None
@@ -301,185 +210,283 @@ def train(
     config = _resolve_config(config, state, steps, workers)
     if config.losses.correspondence > 0 and goals is None:
         raise ValueError("losses.correspondence > 0 needs goals: a teacher cache (ud2e teach, then --teacher DIR)")
-    tc = config.train
-    stop = tc.steps if until is None else until
-    if not 0 < stop <= tc.steps:
-        raise ValueError(f"until must be in 1..{tc.steps}, got {until}")
-    rank, world, device, created_group = _setup_distributed(device)
+    stop = config.train.steps if until is None else until
+    if not 0 < stop <= config.train.steps:
+        raise ValueError(f"until must be in 1..{config.train.steps}, got {until}")
+    rank, world, device, created_group = setup_distributed(device)
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(ckpt_path)
         save_config(config, out / "config.json")
+    return _Run(out, ckpt_path, config, state, init_weights, stop, rank, world, device, created_group)
 
+
+@dataclass
+class _Trainee:
+    """The network being trained, its optimizer and phase, and where this call starts.
+
+    Attributes:
+        model: the network; net: what the steps call (the model, or its DDP wrapper).
+        optimizer: Adam over the model's parameters.
+        tracker: the phase decision.
+        start: the step this call starts after.
+        saved: the checkpoint's "progress" section (log window, cycle sums, elapsed time; empty when fresh).
+    """
+
+    model: UD2ENet
+    net: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    tracker: PhaseTracker
+    start: int
+    saved: dict
+
+
+def _load_trainee(run: _Run, progress: bool) -> _Trainee:
+    """The seeded network and optimizer, restored from the checkpoint or the initial weights."""
+    tc = run.config.train
     torch.manual_seed(tc.seed)
-    model = UD2ENet(config.model).to(device)
+    model = UD2ENet(run.config.model).to(run.device)
     optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr)
     tracker = PhaseTracker()
     start, saved = 0, {}
-    if state is not None:
+    if run.state is not None:
         try:
-            model.load_state_dict(state["model"])
-            optimizer.load_state_dict(state["optimizer"])
+            model.load_state_dict(run.state["model"])
+            optimizer.load_state_dict(run.state["optimizer"])
         except (RuntimeError, KeyError, ValueError) as err:
             first = str(err).splitlines()[0]
-            raise ValueError(f"checkpoint {ckpt_path} does not fit its own config: {first}") from None
-        start = state["step"]
-        tracker = PhaseTracker.from_state(state["tracker"])
-        saved = state.get("progress", {})
-    elif init_weights is not None:
-        model.load_state_dict(init_weights)
-    if rank == 0 and progress:
+            raise ValueError(f"checkpoint {run.checkpoint} does not fit its own config: {first}") from None
+        start = run.state["step"]
+        tracker = PhaseTracker.from_state(run.state["tracker"])
+        saved = run.state.get("progress", {})
+    elif run.init_weights is not None:
+        model.load_state_dict(run.init_weights)
+    if run.rank == 0 and progress:
         n = count_parameters(model)
-        print(f"ud2e train: {config.name} model, {n:,} parameters ({n / 1e6:.2f}M)", file=sys.stderr, flush=True)
+        print(f"ud2e train: {run.config.name} model, {n:,} parameters ({n / 1e6:.2f}M)", file=sys.stderr, flush=True)
     net: torch.nn.Module = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device] if device.type == "cuda" else None)
+    if run.world > 1:
+        device_ids = [run.device] if run.device.type == "cuda" else None
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=device_ids)
+    return _Trainee(model, net, optimizer, tracker, start, saved)
 
-    pairs_per_step = tc.pairs_per_step * tc.batch_pairs * world  # pairs of the shared stream one step reads
-    stream = PairStream(dataset, config.geometry, seed=tc.seed, rank=rank, world_size=world,
+
+class _Data(NamedTuple):
+    """The pairs this rank trains on, from step `start` to the run's stop, the validation pairs (rank 0) and
+    whether the run has validation data (every rank)."""
+
+    loader: DataLoader
+    val_set: ValidationSet | None
+    validated: bool
+
+
+def _load_data(run: _Run, start: int, dataset, val_dataset, goals: GoalSource | None) -> _Data:
+    """The pair stream of this rank from step `start` (the goals given when the correspondence term is weighed)
+    and, on rank 0, the validation pairs."""
+    tc, config = run.config.train, run.config
+    stream = PairStream(dataset, config.geometry, seed=tc.seed, rank=run.rank, world_size=run.world,
                         network_prepare=UD2ENet.prepare, yaw_deg=tc.yaw_deg,
-                        spectral=config.losses.uses_spectral, yaw_after=tc.yaw_after * pairs_per_step,
-                        near_pairs=(tc.near_pairs, tc.near_pairs_until * pairs_per_step) if tc.near_pairs else None,
+                        spectral=config.losses.uses_spectral, yaw_after=tc.yaw_after * run.pairs_per_step,
+                        near_pairs=((tc.near_pairs, tc.near_pairs_until * run.pairs_per_step) if tc.near_pairs
+                                    else None),
                         self_pairs=tc.self_pairs, batch_pairs=tc.batch_pairs,
                         goals=goals if config.losses.correspondence > 0 else None)
     pps = tc.pairs_per_step
     loader = DataLoader(
         stream,
         batch_size=None,
-        sampler=range(start * pps, max(start, stop) * pps),
+        sampler=range(start * pps, max(start, run.stop) * pps),
         num_workers=tc.workers,
         collate_fn=identity_collate,
         worker_init_fn=worker_init if tc.workers > 0 else None,
         prefetch_factor=4 if tc.workers > 0 else None,
     )
     val_set = None
-    if val_dataset is not None and rank == 0:
+    if val_dataset is not None and run.rank == 0:
         val_set = ValidationSet.build(val_dataset, config, seed=tc.seed)
+    return _Data(loader, val_set, val_dataset is not None)
 
-    log_file = writer = tb = bar = None
-    # Every rank resumes its own partly filled log window (checkpoints before per-rank windows hold one).
-    own_window = saved["windows"][rank] if "windows" in saved else saved.get("window", {})
-    window = {name: float(own_window.get(name, 0.0)) for name in _LOGGED}  # a term added since reads 0
-    window_steps = int(saved.get("window_steps", 0))
-    cycle_sum, cycle_steps = float(saved.get("cycle_sum", 0.0)), int(saved.get("cycle_steps", 0))
-    elapsed0 = float(saved.get("elapsed", 0.0))
-    t0 = time.perf_counter()
-    step, last = start, {}
+
+@dataclass
+class _Sums:
+    """What the steps accumulate between logs and phase decisions (kept in checkpoints, so a resumed run logs
+    and decides exactly as an uninterrupted one).
+
+    Attributes:
+        window: per logged term, the sum of the step means since the last log row; window_steps: how many.
+        cycle_sum, cycle_steps: the cycle term summed over the cycle-phase steps since the last decision.
+        elapsed_before: the run's seconds before this call.
+    """
+
+    window: dict[str, float]
+    window_steps: int
+    cycle_sum: float
+    cycle_steps: int
+    elapsed_before: float
+
+    @classmethod
+    def restore(cls, saved: dict, rank: int) -> _Sums:
+        """This rank's sums from a checkpoint's "progress" section (checkpoints before per-rank windows hold one)."""
+        own = saved["windows"][rank] if "windows" in saved else saved.get("window", {})
+        window = {name: float(own.get(name, 0.0)) for name in LOGGED}  # a term added since reads 0
+        return cls(window, int(saved.get("window_steps", 0)), float(saved.get("cycle_sum", 0.0)),
+                   int(saved.get("cycle_steps", 0)), float(saved.get("elapsed", 0.0)))
+
+    def add(self, terms: dict[str, float], phase: str) -> None:
+        for name in self.window:
+            self.window[name] += terms[name]
+        self.window_steps += 1
+        if phase == "cycle":
+            self.cycle_sum, self.cycle_steps = self.cycle_sum + terms["cycle"], self.cycle_steps + 1
+
+    def take_window(self) -> dict[str, float]:
+        """The window's mean terms (this rank's), the window emptied."""
+        means = {k: v / self.window_steps for k, v in self.window.items()}
+        self.window, self.window_steps = dict.fromkeys(LOGGED, 0.0), 0
+        return means
+
+    def take_cycle(self) -> float:
+        """The mean cycle term since the last decision (inf: none), the sum emptied."""
+        value = self.cycle_sum / self.cycle_steps if self.cycle_steps else math.inf
+        self.cycle_sum, self.cycle_steps = 0.0, 0
+        return value
+
+
+class _Steps(NamedTuple):
+    """What the steps of one call reached: the last step, the last logged values, when they started and the
+    run's seconds before them."""
+
+    step: int
+    last: dict[str, Any]
+    started: float
+    elapsed_before: float
+
+
+def _train_steps(run: _Run, trainee: _Trainee, data: _Data, *, max_seconds: float | None,
+                 progress: bool) -> _Steps:
+    """Steps from `trainee.start` to the run's stop (or `max_seconds`), each followed by its log row, its
+    validation and phase decision and its checkpoint when due."""
+    tc = run.config.train
+    sums = _Sums.restore(trainee.saved, run.rank)
+    started = time.perf_counter()
+    step, stop, last = trainee.start, run.stop, {}
+    logs, batches = RunLog(), None
     try:
-        if rank == 0:
-            _trim_logs(out, start)
-            new_log = not (out / "log.csv").exists()
-            log_file = (out / "log.csv").open("a", newline="")
-            writer = csv.DictWriter(log_file, fieldnames=LOG_COLUMNS)
-            if new_log:
-                writer.writeheader()
-            from torch.utils.tensorboard import SummaryWriter
-
-            tb = SummaryWriter(str(out / "tb"), purge_step=start)
-            if progress:
-                from tqdm import tqdm
-
-                bar = tqdm(total=tc.steps, initial=start, desc="train", unit="step", dynamic_ncols=True)
-        batches = iter(loader)  # draws a loader seed from torch's generator, so restore the states after it
-        if state is not None and "rng" in state:
-            restore_rng(state["rng"])
-        model.train()
+        logs.open(run.out, trainee.start, tc.steps, progress, rank=run.rank)
+        batches = iter(data.loader)  # draws a loader seed from torch's generator, so restore the states after it
+        if run.state is not None and "rng" in run.state:
+            restore_rng(run.state["rng"])
+        trainee.model.train()
         while step < stop:
-            optimizer.zero_grad(set_to_none=True)
-            sums = dict.fromkeys(_LOGGED, 0.0)
-            for micro in range(pps):
-                src, tgt = next(batches)
-                src, tgt = src.to(device), tgt.to(device)
-                sync = micro == pps - 1
-                with net.no_sync() if (world > 1 and not sync) else nullcontext():
-                    output = net(src.inputs, tgt.inputs)
-                    terms = compute_objective(output, src, tgt, config.losses, phase=tracker.phase)
-                    (terms["total"] / pps).backward()
-                for name in sums:
-                    sums[name] += float(terms[name].detach()) / pps
-            for group in optimizer.param_groups:
-                group["lr"] = learning_rate(tc, step)
-            optimizer.step()
+            terms = _step(run, trainee, batches, step)
             step += 1
-            for name in window:
-                window[name] += sums[name]
-            window_steps += 1
-            if tracker.phase == "cycle":
-                cycle_sum, cycle_steps = cycle_sum + sums["cycle"], cycle_steps + 1
-
+            sums.add(terms, trainee.tracker.phase)
             if step % tc.log_every == 0 or step == tc.steps:
-                row = _mean_over_ranks({k: v / window_steps for k, v in window.items()}, world, device)
-                window, window_steps = dict.fromkeys(_LOGGED, 0.0), 0
-                last = {**last, **row}
-                if rank == 0:
-                    elapsed = round(elapsed0 + time.perf_counter() - t0, 3)
-                    writer.writerow({"step": step, "pairs": step * pps * tc.batch_pairs * world, "phase": tracker.phase,
-                                     "time_s": elapsed, **row})
-                    log_file.flush()
-                    for name, value in row.items():
-                        tb.add_scalar(f"loss/{name}", value, step)
-                    if bar is not None:
-                        bar.set_postfix({k: f"{row[k]:.3g}" for k in _LOGGED}, refresh=False)
-            if bar is not None:
-                bar.update(1)
-
+                elapsed = round(sums.elapsed_before + time.perf_counter() - started, 3)
+                last = {**last, **_log_row(run, logs, sums, step, trainee.tracker.phase, elapsed)}
+            if logs.bar is not None:
+                logs.bar.update(1)
             if step % tc.val_every == 0 or step == tc.steps:
-                cycle_value = cycle_sum / cycle_steps if cycle_steps else math.inf
-                cycle_sum, cycle_steps = 0.0, 0
-                if val_set is not None:
-                    metrics = validate(model, val_set)
-                    model.train()
-                    cycle_value = metrics["cycle"]
-                    for name, value in metrics.items():
-                        tb.add_scalar(f"val/{name}", value, step)
-                    with (out / "validation.jsonl").open("a") as f:
-                        f.write(json.dumps({"step": step, "phase": tracker.phase, **metrics}) + "\n")
-                    last = {**last, **{f"val_{k}": v for k, v in metrics.items()}}
-                if val_dataset is None:  # the training cycle term, averaged over the ranks
-                    cycle_value = _mean_over_ranks({name: cycle_value for name in _LOGGED}, world, device)["cycle"]
-                tracker.update(step, _broadcast_float(cycle_value, world, device), tc)
-
+                last = {**last, **_validate_and_decide(run, trainee, data, sums, logs, step)}
             if max_seconds is not None:
-                out_of_time = float(time.perf_counter() - t0 >= max_seconds)
-                if _broadcast_float(out_of_time, world, device) > 0:
+                out_of_time = float(time.perf_counter() - started >= max_seconds)
+                if broadcast_float(out_of_time, run.world, run.device) > 0:
                     stop = step  # as if interrupted here: checkpoint now, `resume=True` continues the schedule
-
             if step % tc.checkpoint_every == 0 or step == stop:
-                windows = _gather_windows(window, world, device)  # every rank takes part
-            if rank == 0 and (step % tc.checkpoint_every == 0 or step == stop):
-                extra = {
-                    "rng": capture_rng(),
-                    "progress": {"window": window, "windows": windows, "window_steps": window_steps,
-                                 "cycle_sum": cycle_sum,
-                                 "cycle_steps": cycle_steps, "elapsed": elapsed0 + time.perf_counter() - t0},
-                }
-                save_checkpoint(ckpt_path, model, optimizer, step, tracker.state(), config, extra=extra)
+                _checkpoint(run, trainee, sums, step, sums.elapsed_before + time.perf_counter() - started)
     finally:
         # Shut the loader's workers down here, in this process: a live iterator would otherwise be copied
         # into the workers of a later train() call in the same process and cleaned up there.
         batches = None
-        if bar is not None:
-            bar.close()
-        if log_file is not None:
-            log_file.close()
-        if tb is not None:
-            tb.close()
-    if world > 1:
+        logs.close()
+    return _Steps(step, last, started, sums.elapsed_before)
+
+
+def _step(run: _Run, trainee: _Trainee, batches: Iterator, step: int) -> dict[str, float]:
+    """One optimizer step (0-based `step`) over `pairs_per_step` micro-batches; the mean of each logged term."""
+    tc, pps = run.config.train, run.config.train.pairs_per_step
+    trainee.optimizer.zero_grad(set_to_none=True)
+    terms_mean = dict.fromkeys(LOGGED, 0.0)
+    for micro in range(pps):
+        src, tgt = next(batches)
+        src, tgt = src.to(run.device), tgt.to(run.device)
+        sync = micro == pps - 1
+        with trainee.net.no_sync() if (run.world > 1 and not sync) else nullcontext():
+            output = trainee.net(src.inputs, tgt.inputs)
+            terms = compute_objective(output, src, tgt, run.config.losses, phase=trainee.tracker.phase)
+            (terms["total"] / pps).backward()
+        for name in terms_mean:
+            terms_mean[name] += float(terms[name].detach()) / pps
+    for group in trainee.optimizer.param_groups:
+        group["lr"] = learning_rate(tc, step)
+    trainee.optimizer.step()
+    return terms_mean
+
+
+def _log_row(run: _Run, logs: RunLog, sums: _Sums, step: int, phase: str, elapsed: float) -> dict[str, float]:
+    """The window's mean terms over the ranks, written as a row of log.csv and TensorBoard (rank 0)."""
+    tc = run.config.train
+    row = mean_over_ranks(sums.take_window(), run.world, run.device)
+    if run.rank == 0:
+        logs.writer.writerow({"step": step, "pairs": step * tc.pairs_per_step * tc.batch_pairs * run.world,
+                              "phase": phase, "time_s": elapsed, **row})
+        logs.log_file.flush()
+        for name, value in row.items():
+            logs.tb.add_scalar(f"loss/{name}", value, step)
+        if logs.bar is not None:
+            logs.bar.set_postfix({k: f"{row[k]:.3g}" for k in LOGGED}, refresh=False)
+    return row
+
+
+def _validate_and_decide(run: _Run, trainee: _Trainee, data: _Data, sums: _Sums, logs: RunLog,
+                         step: int) -> dict[str, Any]:
+    """Validation (rank 0, with validation data), then the phase decision on its cycle term (else on the
+    training cycle term averaged over the ranks) broadcast from rank 0; the "val_<metric>" values."""
+    cycle_value = sums.take_cycle()
+    values = {}
+    if data.val_set is not None:
+        metrics = validate(trainee.model, data.val_set)
+        trainee.model.train()
+        cycle_value = metrics["cycle"]
+        for name, value in metrics.items():
+            logs.tb.add_scalar(f"val/{name}", value, step)
+        with (run.out / "validation.jsonl").open("a") as f:
+            f.write(json.dumps({"step": step, "phase": trainee.tracker.phase, **metrics}) + "\n")
+        values = {f"val_{k}": v for k, v in metrics.items()}
+    if not data.validated:  # the training cycle term, averaged over the ranks
+        cycle_value = mean_over_ranks({name: cycle_value for name in LOGGED}, run.world, run.device)["cycle"]
+    trainee.tracker.update(step, broadcast_float(cycle_value, run.world, run.device), run.config.train)
+    return values
+
+
+def _checkpoint(run: _Run, trainee: _Trainee, sums: _Sums, step: int, elapsed: float) -> None:
+    """Every rank's log window gathered (every rank takes part), the checkpoint written by rank 0."""
+    windows = gather_over_ranks(sums.window, run.world, run.device)
+    if run.rank != 0:
+        return
+    extra = {
+        "rng": capture_rng(),
+        "progress": {"window": sums.window, "windows": windows, "window_steps": sums.window_steps,
+                     "cycle_sum": sums.cycle_sum, "cycle_steps": sums.cycle_steps, "elapsed": elapsed},
+    }
+    save_checkpoint(run.checkpoint, trainee.model, trainee.optimizer, step, trainee.tracker.state(), run.config,
+                    extra=extra)
+
+
+def _finish(run: _Run, model: UD2ENet, on_finish: Callable[[UD2ENet], None] | None) -> None:
+    """Every rank left with rank 0's buffers, the training curves drawn (rank 0), `on_finish`, the group left."""
+    if run.world > 1:
         # DDP keeps parameters equal; buffers (none in the shipped model) are only synchronized at the
         # start of each forward, so the last forward leaves every rank with its own. Rank 0's are kept.
         for buffer in model.buffers():
             dist.broadcast(buffer, src=0)
         dist.barrier()
-    if rank == 0:
+    if run.rank == 0:
         from ud2e.viz.curves import plot_training_curves
 
-        if _read_rows(out / "log.csv"):  # a run stopped before its first log row has nothing to draw
-            plot_training_curves(out)  # out/curves.png: the loss terms and the validation errors
+        if read_rows(run.out / "log.csv"):  # a run stopped before its first log row has nothing to draw
+            plot_training_curves(run.out)  # out/curves.png: the loss terms and the validation errors
     if on_finish is not None:
         on_finish(model)
-    if created_group:
+    if run.created_group:
         dist.destroy_process_group()
-    seconds = time.perf_counter() - t0
-    pairs_per_second = (step - start) * pairs_per_step / seconds if seconds > 0 else 0.0
-    return {"step": step, "phase": tracker.phase, "seconds": elapsed0 + seconds,
-            "pairs_per_second": pairs_per_second, **last}

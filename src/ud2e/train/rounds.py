@@ -1,4 +1,4 @@
-"""Self-training in rounds: the network learns from the default route's maps, which it then seeds better.
+"""Self-training in rounds: the network learns from `ud2e match`'s maps, which it then seeds better.
 
 Round r makes a teacher cache (`ud2e.train.teacher`) with the network of round r - 1 (round 1: a given
 checkpoint, the bundled model by default), on new seeded pairs, and then trains with the correspondence term on
@@ -23,7 +23,7 @@ from ud2e.config import RunConfig
 from ud2e.core.checkpoint import load_checkpoint
 from ud2e.data.shards import write_atomic
 from ud2e.train.loop import CHECKPOINT_NAME, train
-from ud2e.train.teacher import TeacherCache, TeacherFilter, TeacherSettings, generate_teacher
+from ud2e.train.teacher import TeacherCache, TeacherFilter, TeacherSettings, generate_teacher, route_default
 
 RECORD = "rounds.json"
 
@@ -36,14 +36,14 @@ class RoundPlan:
         rounds: how many rounds.
         pairs: teacher pairs made per round (round r draws them with seed r).
         steps: training steps per round.
-        spectral_k, spectral_samples: the teacher route's settings.
+        spectral_k, spectral_samples: the teacher route's ZoomOut (`TeacherSettings`); default `ud2e match`'s.
     """
 
     rounds: int = 3
     pairs: int = 2000
     steps: int = 5000
-    spectral_k: int = 70
-    spectral_samples: int = 1000
+    spectral_k: int = route_default("DEFAULT_SPECTRAL_K")
+    spectral_samples: int = route_default("DEFAULT_SPECTRAL_SAMPLES")
 
     def __post_init__(self) -> None:
         for name in ("rounds", "pairs", "steps"):
@@ -89,7 +89,7 @@ def self_train(config: RunConfig, dataset, data_spec: str, num_shapes: int, out_
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     config = config.with_train(steps=plan.steps)
-    filter = TeacherFilter(config.train.teacher_cycle_tolerance, config.train.teacher_min_orientation)
+    filter = TeacherFilter.from_train(config.train)
     record: dict[str, Any] = {"plan": plan.__dict__, "rounds": []}
     seed_network = Path(teacher_checkpoint)
     for r in range(1, plan.rounds + 1):

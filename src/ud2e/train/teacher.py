@@ -1,22 +1,31 @@
-"""Teacher maps for self-training: the default route's maps of training pairs, in a resumable sharded cache.
+"""Teacher maps for self-training: `ud2e match`'s maps of training pairs, in a resumable sharded cache.
 
-`ud2e teach` runs what `ud2e match` runs (the network, then anchored ZoomOut and the ARAP refit,
-`ud2e.core.route`) on seeded random pairs of training shapes, which needs no ground truth, and stores per pair
-the map both ways with the evidence of how far to trust it. `TeacherCache` reads it back as goals of the
-correspondence term (`ud2e.train.goals`), kept only where the map agrees with itself (`TeacherFilter`).
+`ud2e teach` runs what `ud2e match` runs (`ud2e.match.matcher.Matcher.match`: candidates of both seeds, the
+network's deformation and the identity, screened, the best routed with anchored ZoomOut and the ARAP refit,
+and the judge's pick) on seeded random pairs of training shapes, which needs no ground truth, and stores per
+pair the map both ways with the evidence of how far to trust it. Training bodies are canonical by
+construction (metres, Y up, facing +Z), so the pairs are matched in their given frame (`--frame given`) and
+units. `TeacherCache` reads it back as goals of the correspondence term (`ud2e.train.goals`), kept only where
+the map agrees with itself and the route would not doubt it (`TeacherFilter`).
 
 Layout of a cache folder: ``index.json`` (format, settings: the checkpoint's sha256, the dataset's name and
 size, the route's settings, the pair seed; the pairs), written first; ``shards/teacher_00000.npz``... with
 ``shard_size`` consecutive pairs each, written whole by one worker (`ud2e.data.shards`), so a killed run
 resumes by making only the missing shards. Shard arrays, S pairs:
 - ``pair_index`` (S,), ``pairs`` (S, 2) dataset indices (source, target);
-- ``forward`` (sum V_s,) int16 the route's target vertex of every source vertex, ``forward_offsets`` (S + 1,);
+- ``forward`` (sum V_s,) int16 the match's target vertex of every source vertex (`MatchResult.correspondence`),
+  ``forward_offsets`` (S + 1,);
 - ``backward`` (sum V_t,) int16 the source vertex whose refitted deformed position is nearest every target
-  vertex, ``backward_offsets`` (S + 1,);
+  vertex (`MatchResult.target_to_source`), ``backward_offsets`` (S + 1,);
 - ``forward_cycle`` (sum V_s,) float16: metres from a source vertex to where s -> t -> s brings it back;
   ``backward_cycle`` (sum V_t,) the same for t -> s -> t;
-- ``orientation`` (S,) the final map's orientation score (`ud2e.mesh.map_orientation`), ``map_gap`` (S,) the
-  refitted deformation's mean distance to its mapped vertices (m), ``seconds`` (S,).
+- ``orientation`` (S,) the kept map's orientation score (`ud2e.mesh.map_orientation`, the patch-based score of
+  the report's "spectral" section), ``map_gap`` (S,) the refitted deformation's mean distance to its mapped
+  vertices (m, the report's "fit" section), both NaN where the route did not run; ``seconds`` (S,).
+
+Format versions: 1, the route alone after the network (`ud2e.core.route.refine_route`, one seed) scored by the
+former per-triangle orientation score; 2, `Matcher.match` (candidates, judge, route) and the patch-based
+score. A cache of another version is refused (`read_index`), never mixed with this one's maps.
 
 Shapes: see above; indices refer to the training meshes (`ud2e.train.pair_stream.training_mesh`).
 """
@@ -28,20 +37,30 @@ import json
 import multiprocessing
 import os
 import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
 from collections.abc import Iterator
-from typing import Any, NamedTuple
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from ud2e.config import TrainConfig
+from ud2e.core import route
 from ud2e.data.shards import npz_writer, remove_stale_temporaries, write_atomic
 from ud2e.train.goals import PairGoals
 
 FORMAT = "ud2e-teacher"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+VERSIONS = {1: "the route alone after the network (refine_route), the former per-triangle orientation score",
+            2: "ud2e match's candidates, judge and route (Matcher.match), the patch-based orientation score"}
 INDEX_FILE = "index.json"
 SHARD_DIR = "shards"
+
+
+def route_default(name: str):
+    """A dataclass field whose default is `ud2e.core.route`'s constant `name`, read when the object is made:
+    the teacher's route settings follow `ud2e match`'s defaults and cannot drift from them."""
+    return field(default_factory=lambda: getattr(route, name))
 
 
 @dataclass(frozen=True)
@@ -51,14 +70,15 @@ class TeacherSettings:
     Attributes:
         pairs: ordered pairs of distinct training shapes, drawn with `seed`.
         seed: seeds the pairs and every shape's randomized hierarchy.
-        spectral_k, spectral_samples: the default route's ZoomOut (`ud2e.core.route.SpectralSettings`).
+        spectral_k, spectral_samples: the route's ZoomOut (`MatchOptions.spectral_k`, `spectral_samples`);
+            default `ud2e match`'s (`ud2e.core.route.DEFAULT_SPECTRAL_K`, `DEFAULT_SPECTRAL_SAMPLES`).
         shard_size: pairs per shard file (the unit of work of a worker).
     """
 
     pairs: int = 2000
     seed: int = 0
-    spectral_k: int = 70
-    spectral_samples: int = 1000
+    spectral_k: int = route_default("DEFAULT_SPECTRAL_K")
+    spectral_samples: int = route_default("DEFAULT_SPECTRAL_SAMPLES")
     shard_size: int = 25
 
     def __post_init__(self) -> None:
@@ -74,23 +94,40 @@ class TeacherSettings:
 
 @dataclass(frozen=True)
 class TeacherFilter:
-    """Which of a teacher's goals the correspondence term keeps.
+    """Which of a teacher's goals the correspondence term keeps. The defaults are `TrainConfig`'s
+    (`teacher_cycle_tolerance`, `teacher_min_orientation`), so a run and a filter made alone agree.
 
     Attributes:
-        cycle_tolerance: metres; a vertex whose round trip (s -> t by the route, back by the refitted
+        cycle_tolerance: metres; a vertex whose round trip (s -> t by the match, back by the refitted
             deformation) lands farther than this from itself gets no goal.
-        min_orientation: a pair whose final map keeps the surface's orientation worse than this score gets
-            no goals.
+        min_orientation: a pair whose map keeps the surface's orientation worse than this score gets no goals;
+            None: the route's doubt threshold (`ud2e.core.route.ORIENTATION_DOUBT`, read when the filter is
+            made): the teacher keeps the maps whose orientation `ud2e match` would not doubt.
 
-    The defaults were chosen on 925 pairs of synthetic training bodies scored against their ground truth
-    (`benchmarks/teacher_filters.py`): unfiltered, 10.1% of the goals are more than 10 cm off (mean 6.3 cm);
-    these keep 54% of the goals with 1.4% of them that far off (mean 2.5 cm) and 64% of the right ones (within
-    5 cm). An orientation of 0.6 (the doubt warning's first threshold, set on FAUST) keeps only 15% of the
-    synthetic pairs; 0.3 keeps 62% of the goals with 2.7% wrong.
+    Why the doubt threshold: the orientation score is the patch-based one (`ud2e.mesh.map_orientation`), on which
+    right maps of synthetic bodies in hard poses score 0.65-1.0 and wrong ones below 0.5 (the calibration of
+    ORIENTATION_DOUBT). The former default, 0.5, was chosen on the former per-triangle score, where 0.6 kept
+    only 15% of the synthetic pairs: on 925 pairs of synthetic training bodies scored against their ground
+    truth (`benchmarks/teacher_filters.py`, a version-1 cache), unfiltered, 10.1% of the goals were more than
+    10 cm off (mean 6.3 cm); 3 cm and 0.5 kept 54% of the goals with 1.4% that far off (mean 2.5 cm). The
+    cycle tolerance still rests on that measurement.
     """
 
-    cycle_tolerance: float = 0.03
-    min_orientation: float = 0.5
+    cycle_tolerance: float = TrainConfig.teacher_cycle_tolerance
+    min_orientation: float | None = TrainConfig.teacher_min_orientation
+
+    def __post_init__(self) -> None:
+        if self.min_orientation is None:
+            object.__setattr__(self, "min_orientation", float(route.ORIENTATION_DOUBT))
+        if not (np.isfinite(self.cycle_tolerance) and self.cycle_tolerance >= 0):
+            raise ValueError(f"cycle_tolerance must be a finite number >= 0, got {self.cycle_tolerance!r}")
+        if not np.isfinite(self.min_orientation):
+            raise ValueError(f"min_orientation must be finite, got {self.min_orientation!r}")
+
+    @classmethod
+    def from_train(cls, train: TrainConfig) -> TeacherFilter:
+        """The filter a run's `TrainConfig` names."""
+        return cls(train.teacher_cycle_tolerance, train.teacher_min_orientation)
 
 
 def select_pairs(num_shapes: int, count: int, seed: int) -> np.ndarray:
@@ -116,47 +153,58 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def teach_pair(model, config, src_mesh: tuple[np.ndarray, np.ndarray], tgt_mesh: tuple[np.ndarray, np.ndarray],
-               settings: TeacherSettings, seed: int) -> dict[str, Any]:
-    """The default route's map of one pair of training meshes, both ways, and how far it agrees with itself.
+@runtime_checkable
+class PairMatcher(Protocol):
+    """What the teacher asks of a matcher: `ud2e.match.matcher.Matcher.match`, whose result has the maps both
+    ways (`correspondence`, `target_to_source`) and the `report`."""
+
+    def match(self, source: Any, target: Any, options: Any) -> Any: ...
+
+
+def new_matcher(model, config) -> PairMatcher:
+    """`ud2e match`'s matcher around a loaded network (its weights stay fixed; on the CPU)."""
+    from ud2e.match.matcher import Matcher
+
+    return Matcher(model, config)
+
+
+def teach_pair(matcher: PairMatcher, src_mesh: tuple[np.ndarray, np.ndarray],
+               tgt_mesh: tuple[np.ndarray, np.ndarray], settings: TeacherSettings, seed: int) -> dict[str, Any]:
+    """`ud2e match`'s map of one pair of training meshes, both ways, and how far it agrees with itself.
+
+    The pair is matched as `ud2e match --frame given --units m` matches it (training bodies are canonical by
+    construction; both seeds are still judged), with the settings' ZoomOut and `seed` for both hierarchies.
 
     Args:
-        model: the network (eval mode).
-        config: its run config (the geometry of the hierarchy).
+        matcher: the network and its run config (`new_matcher`).
         src_mesh, tgt_mesh: (verts, faces) training meshes, metres.
         settings: the route's settings.
-        seed: seeds both hierarchies.
+        seed: seeds both hierarchies (`MatchOptions.seed`).
 
     Returns:
-        "forward", "backward", "forward_cycle", "backward_cycle" arrays and "orientation", "map_gap", "seconds".
+        "forward", "backward", "forward_cycle", "backward_cycle" arrays and "orientation", "map_gap" (NaN
+        without a route), "seconds".
     """
-    import torch
-    from scipy.spatial import cKDTree
-
-    from ud2e.core.inference import predict_pair, prepare_shape
-    from ud2e.core.route import SpectralSettings, refine_route
-    from ud2e.deform.embedded import NodeTransforms
-    from ud2e.nn.model import UD2ENet
+    from ud2e.match.options import MatchOptions
 
     clock = time.perf_counter()
-    generator = torch.Generator().manual_seed(seed)
-    src, tgt = (prepare_shape(v, f, config.geometry, network_prepare=UD2ENet.prepare, generator=generator)
-                for v, f in (src_mesh, tgt_mesh))
-    deformed, transforms = predict_pair(model, src, tgt, self_reference=True)  # as ud2e match
-    transforms = NodeTransforms(*(t.detach().cpu() for t in transforms))
-    route = refine_route(src, tgt, deformed, transforms,
-                         SpectralSettings(k=settings.spectral_k, samples=settings.spectral_samples))
-    forward = route.correspondence
-    backward = cKDTree(route.deformed).query(tgt.verts)[1].astype(np.int64)
-    spectral = route.report.get("spectral", {})
-    score = spectral.get("orientation_score")
+    options = MatchOptions(picture=False, units="m", frame="given", seed=seed, spectral_k=settings.spectral_k,
+                           spectral_samples=settings.spectral_samples)
+    result = matcher.match(src_mesh, tgt_mesh, options)
+    src_verts, tgt_verts = (np.asarray(mesh[0], dtype=np.float64) for mesh in (src_mesh, tgt_mesh))
+    forward, backward = result.correspondence, result.target_to_source
+    if len(forward) != len(src_verts) or len(backward) != len(tgt_verts):
+        raise ValueError(f"the match changed the training meshes' vertex counts ({len(src_verts)}, "
+                         f"{len(tgt_verts)} -> {len(forward)}, {len(backward)}): their maps would not index them")
+    score = result.report.get("spectral", {}).get("orientation_score")  # absent: no route (no eigenbasis)
+    gap = result.report.get("fit", {}).get("map_gap_after")
     return {
         "forward": forward,
         "backward": backward,
-        "forward_cycle": np.linalg.norm(src.verts - src.verts[backward[forward]], axis=1),
-        "backward_cycle": np.linalg.norm(tgt.verts - tgt.verts[forward[backward]], axis=1),
+        "forward_cycle": np.linalg.norm(src_verts - src_verts[backward[forward]], axis=1),
+        "backward_cycle": np.linalg.norm(tgt_verts - tgt_verts[forward[backward]], axis=1),
         "orientation": np.nan if score is None else float(score),
-        "map_gap": float(route.report.get("fit", {}).get("map_gap_after", np.nan)),
+        "map_gap": np.nan if gap is None else float(gap),
         "seconds": time.perf_counter() - clock,
     }
 
@@ -207,7 +255,9 @@ def _init_worker(checkpoint: str, data_spec: str, threads: int) -> None:
     def mesh(index: int) -> tuple[np.ndarray, np.ndarray]:
         return training_mesh(dataset[index], config.geometry, scale)
 
-    _WORKER.update(model=model, config=config, mesh=mesh)
+    # one matcher per worker: its bounded shape cache keeps a shape's preparation and bases for the worker's
+    # next pairs that share the shape (the same maps as without it)
+    _WORKER.update(matcher=new_matcher(model, config), mesh=mesh)
 
 
 def _make_shard(task: tuple[str, int, np.ndarray, int, dict]) -> int:
@@ -219,7 +269,7 @@ def _make_shard(task: tuple[str, int, np.ndarray, int, dict]) -> int:
     results = []
     with torch.no_grad():
         for k, (s, t) in enumerate(pairs):
-            results.append(teach_pair(_WORKER["model"], _WORKER["config"], mesh(int(s)), mesh(int(t)), settings,
+            results.append(teach_pair(_WORKER["matcher"], mesh(int(s)), mesh(int(t)), settings,
                                       seed=settings.seed * 1_000_003 + first + k))
     write_atomic(Path(out) / SHARD_DIR / shard_name(shard), npz_writer(_pack(results, pairs, first)))
     return len(pairs)
@@ -316,9 +366,14 @@ def read_index(root: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"{root} is not a teacher cache: {path} is missing (make one with ud2e teach)")
     index = json.loads(path.read_text())
-    if index.get("format") != FORMAT or index.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{path}: format {index.get('format')!r} version {index.get('format_version')!r}, "
-                         f"expected {FORMAT!r} version {FORMAT_VERSION}")
+    if index.get("format") != FORMAT:
+        raise ValueError(f"{path}: format {index.get('format')!r}, expected {FORMAT!r}")
+    version = index.get("format_version")
+    if version != FORMAT_VERSION:
+        made = f" ({VERSIONS[version]})" if isinstance(version, int) and version in VERSIONS else ""
+        raise ValueError(f"{root} holds teacher maps of format version {version!r}{made}; this ud2e makes and "
+                         f"reads version {FORMAT_VERSION} ({VERSIONS[FORMAT_VERSION]}), and never mixes the two: "
+                         "make the cache again with ud2e teach into a new --out")
     return index
 
 
@@ -366,10 +421,11 @@ class TeacherCache:
 
     Args:
         roots: one or more cache folders (e.g. the rounds so far; a pair in several takes the last one's maps).
-        filter: which goals to keep.
+        filter: which goals to keep (None: `TeacherFilter()`, the defaults).
     """
 
-    def __init__(self, roots: str | Path | list, filter: TeacherFilter = TeacherFilter()) -> None:
+    def __init__(self, roots: str | Path | list, filter: TeacherFilter | None = None) -> None:
+        filter = TeacherFilter() if filter is None else filter
         self.filter = filter
         self._maps: dict[tuple[int, int], tuple] = {}
         self.stats = {"pairs": 0, "kept_pairs": 0}
