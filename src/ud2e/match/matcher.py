@@ -2,12 +2,12 @@
 
 Inputs (files, `trimesh.Trimesh` objects or arrays; `ud2e.match.inputs`) of any resolution and connectivity
 are validated and brought into the network's frame (`ud2e.mesh.frame`: metres, Y up, facing +Z), each on
-its own: rotated by its estimated canonical frame (`ud2e.core.frame_estimator`; constrained to an up axis
-given in `MatchOptions`; an uncertain estimate is tried with its alternatives and the given frame, and the
-route's refit judges, `ud2e.match.frames`), or by its given up axis (`MatchOptions.frame="given"`), and
-scaled by its own factor (guessed from its size, or from `MatchOptions.units`); then decimated and centred
-for the network (`inference.prepare_shape`); the predicted node transforms move the full-resolution source
-(section 4.1).
+its own: rotated by a frame from its estimated canonical frame (`ud2e.core.frame_estimator`; constrained to an
+up axis given in `MatchOptions`) or by its given up axis (`MatchOptions.frame="given"`), and scaled by its own
+factor (guessed from its size, or from `MatchOptions.units`); then decimated and centred for the network
+(`inference.prepare_shape`, once an input: `ud2e.match.tries.FramedShapes`); the predicted node transforms
+move the full-resolution source (section 4.1). The default route has candidates (frames x seeds,
+`ud2e.match.candidates`): screened, the best routed (`ud2e.core.route`), one kept by the judge.
 Optional test-time stages, in this order: fine-tuning a copy of the network on the pair (`ud2e.core.adapt`),
 target-latent optimization (the paper, section 4.4) and node-transform refinement (`ud2e.match.refine`). With a
 template (FAUST scans, section 4.4) the template is deformed onto the source and onto the target, and the
@@ -16,9 +16,11 @@ correspondence is composed through it.
 The outputs are in the target's own frame and units: the deformed source (V, 3), the correspondence (per
 source vertex, the nearest target vertex to its deformed position) and, the other way round,
 `MatchResult.target_to_source` (per target vertex, the source vertex whose deformed position is nearest).
-The report's warnings (also printed by `ud2e match`) flag the silent failures: a deformation that made the
-Chamfer distance worse than the undeformed start, a degenerate map (few distinct target vertices), inputs
-with many components or a stray part, and inputs that do not stand upright or face +Z.
+The report's warnings (also printed by `ud2e match`) flag the silent failures: a map that may be wrong (its
+orientation score, a close rival whose map differs, a given frame the estimator doubts), a deformation that made
+the Chamfer distance worse than the undeformed start, a degenerate map (few distinct target vertices), inputs
+whose sizes disagree with the units given, inputs with many components or a stray part, and inputs that do not
+stand upright or face +Z.
 `MatchResult.save` writes a result folder (`ud2e.match.files`).
 
 Shapes: source (V, 3), target (W, 3), decimated (V_d, 3), template (T, 3), correspondence (V,).
