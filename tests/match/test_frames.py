@@ -108,3 +108,43 @@ def test_frame_variants_keep_the_up_axis_when_it_was_given_and_drop_near_duplica
     assert [f.label for f in frames] == ["estimate", "alternative 1", "given"]  # the half-turn is alternative 1
     many = frame_variants(_estimate(0.3, (90.0, 0.3), (135.0, 0.2), (225.0, 0.1)), yaw_rotation(300.0))
     assert len(many) == FRAME_VARIANTS and many[0].label == "estimate"
+
+
+def test_votes_count_the_screens_whose_maps_lie_near():
+    from ud2e.match.candidates import AGREE, Screen, votes
+
+    target = np.random.default_rng(0).normal(size=(200, 3))
+    size = np.linalg.norm(np.ptp(target, axis=0))
+    truth = np.arange(200)
+    near = np.argsort(np.linalg.norm(target[:, None] - target[None], axis=2), axis=1)[:, 1]  # each one's neighbour
+    far = np.roll(truth, 100)
+
+    def screen(map_):
+        return Screen(0.9, 0.0, 1.0, 0.0, 0.0, 0.9, 0.0, map_)
+
+    assert np.linalg.norm(target[near] - target, axis=1).mean() <= AGREE * size  # a neighbour is "the same map"
+    screens = [screen(truth), screen(near), screen(far), Screen(0.9, 0.0, 1.0, 0.0, 0.0, 0.9, 0.0)]
+    assert votes(truth, screens, target) == 2 and votes(far, screens, target) == 1
+
+
+def test_a_tie_of_the_judge_goes_to_the_map_more_candidates_reach(monkeypatch):
+    """All routed candidates scored alike: the kept one is the map most screens agree with, and the report
+    says so (the demo pair: the right map, found from most seeds and frames)."""
+    import importlib.resources
+    from pathlib import Path
+
+    import ud2e.match.matcher as matcher_module
+    from ud2e.match.matcher import Matcher
+    from ud2e.match.options import MatchOptions
+    from ud2e.mesh.io import load_mesh
+
+    assets = Path(str(importlib.resources.files("ud2e") / "assets"))
+    monkeypatch.setattr(matcher_module, "judge_score", lambda orientation, ratio, belief: 0.0)
+    target = load_mesh(assets / "demo_target.ply")
+    truth = np.load(assets / "demo_truth.npz")["target_of_source"]
+    result = Matcher.from_checkpoint().match(assets / "demo_source.ply", (target.verts, target.faces),
+                                             MatchOptions(picture=False))
+    counted = [c for c in result.report["frame"]["candidates"] if "votes" in c]
+    kept = [c for c in counted if c.get("kept")]
+    assert len(counted) == 2 and len(kept) == 1 and kept[0]["votes"] >= max(c["votes"] for c in counted)
+    assert 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean() < 3.0

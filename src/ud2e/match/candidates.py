@@ -40,7 +40,8 @@ from ud2e.match.frames import FrameCandidate
 from ud2e.mesh.map_orientation import orientation_score
 from ud2e.mesh.zoomout import anchor_features, nearest_rows, zoomout
 
-__all__ = ["SEEDS", "Candidate", "Screen", "frame_belief", "frame_prior", "judge_score", "screen", "screen_score", "shortlist"]
+__all__ = ["JUDGE_MARGIN", "SEEDS", "Candidate", "Screen", "frame_belief", "frame_prior", "judge_score", "screen",
+           "screen_score", "shortlist", "votes"]
 
 SEEDS = ("network", "identity")
 SCREEN_K = 30  # eigenfunctions of the screen's ZoomOut
@@ -58,6 +59,10 @@ PRIOR_WEIGHT = 0.3  # of an input whose estimate is sure
 UNSURE_PRIOR_WEIGHT = 0.1  # of an input whose estimate is not
 SCREEN_PRIOR_WEIGHT = 0.1  # the screen's (a stronger one drops right frames of an unsure source before the route)
 PRIOR_FLOOR = 1e-3
+# Two routed maps the judge scores within JUDGE_MARGIN of each other, and apart: the one more candidates'
+# screens reach (within AGREE of the target's size) is kept; a right map is found from many seeds and frames.
+JUDGE_MARGIN = 0.05
+AGREE = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,9 +96,11 @@ class Screen(NamedTuple):
     commutativity: float
     seed_orientation: float | None
     seconds: float
+    source_to_target: np.ndarray | None = None  # (V_d,) every decimated source vertex's decimated target vertex
 
     def to_report(self) -> dict:
-        return {name: (None if value is None else round(float(value), 4)) for name, value in self._asdict().items()}
+        return {name: (None if value is None else round(float(value), 4)) for name, value in self._asdict().items()
+                if name != "source_to_target"}
 
 
 def _area(verts: np.ndarray, faces: np.ndarray) -> float:
@@ -160,7 +167,8 @@ def screen(src: PreparedShape, tgt: PreparedShape, positions: np.ndarray,
     lam_s, lam_t = s_spec.evals[:k], t_spec.evals[:k]
     commutativity = float(np.linalg.norm(fmap * lam_s[None, :] - lam_t[:, None] * fmap)
                           / (np.linalg.norm(fmap) * max(lam_t[-1], 1e-12)))
-    return Screen(orientation, cycle, coverage, gap, commutativity, seed_orientation, time.perf_counter() - clock)
+    return Screen(orientation, cycle, coverage, gap, commutativity, seed_orientation, time.perf_counter() - clock,
+                  s2t)
 
 
 def frame_prior(candidate: Candidate) -> float:
@@ -194,6 +202,15 @@ def shortlist(candidates: list[Candidate], scores: list[float], *, unsure: bool 
     elsewhere = [i for i in order if frames[i] != frames[0]]
     alike = [i for i in order if frames[i] == frames[0] and scores[i] > scores[0] + SEED_MARGIN]
     return [0, *elsewhere[:SHORTLIST - 1 + int(unsure)], *alike[:1]]
+
+
+def votes(source_to_target: np.ndarray, screens: list[Screen], target_verts: np.ndarray) -> int:
+    """How many screened candidates reach the same map: their screen's map lies within AGREE (a share of the
+    target's size, mean over the decimated source) of `source_to_target`. All maps: (V_d,) decimated target
+    vertices; `target_verts`: the decimated target (any frame: one for all)."""
+    size = float(np.linalg.norm(np.ptp(target_verts, axis=0)))
+    return int(sum(np.linalg.norm(target_verts[s.source_to_target] - target_verts[source_to_target], axis=1).mean()
+                   <= AGREE * size for s in screens if s.source_to_target is not None))
 
 
 def judge_score(orientation: float | None, arap_ratio: float, belief: float) -> float:

@@ -48,7 +48,8 @@ from ud2e.core.route import (RouteOutcome, complete_route, pair_spectra, refine_
                              representative_rows)
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
-from ud2e.match.candidates import (SEEDS, Candidate, Screen, frame_belief, frame_prior, judge_score, screen,
+from ud2e.match.candidates import (JUDGE_MARGIN, SEEDS, Candidate, Screen, frame_belief, frame_prior, judge_score,
+                                   votes, screen,
                                    screen_score, shortlist)
 from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, GIVEN_CHECK_CONFIDENCE, SAME_FRAME_DEGREES, FrameCandidate,
                                frame_candidates,
@@ -594,14 +595,25 @@ class Matcher:
         judged = [judge_score(None if t.route is None else t.route.report.get("spectral", {}).get("orientation_score"),
                               r / floor if np.isfinite(r) else np.inf, beliefs[i])
                   for t, r, i in zip(tries, residuals, chosen)]
-        order = np.argsort(-np.asarray(judged), kind="stable")
-        kept = int(order[0])
+        order = [int(i) for i in np.argsort(-np.asarray(judged), kind="stable")]
+        tally = None
+        if len(order) > 1 and judged[order[1]] >= judged[order[0]] - JUDGE_MARGIN:
+            # a tie: the map more of the screened candidates reach wins
+            target = shapes.get("target", frames[1][0]).decimation
+            rows = representative_rows(tries[order[0]].src)
+            maps = [np.asarray(target.vertex_map)[tries[i].route.correspondence[rows]] for i in order[:2]]
+            if maps_apart(np.asarray(target.verts), *maps) > MAPS_APART:
+                tally = [votes(m, [s for _, s in screened.values()], np.asarray(target.verts)) for m in maps]
+                if tally[1] > tally[0]:
+                    order[0], order[1] = order[1], order[0]
+        kept = order[0]
         tries[kept] = self._second_pass(tries[kept], candidates[chosen[kept]], spectra, pair, options, timings)
         clock = time.perf_counter()  # the kept map, read at full resolution (the others were judged at the rows)
         best = tries[kept]
         best.route = complete_route(best.src, best.tgt, best.route, best.deformed, spectra, tgt_scale=pair.tgt_scale)
         timings["fit"] += time.perf_counter() - clock
-        rival = int(order[1]) if len(order) > 1 and judged[order[1]] >= judged[kept] - JUDGE_MARGIN else None
+        rival = order[1] if len(order) > 1 and judged[order[1]] >= judged[order[0]] - JUDGE_MARGIN else None
+        rival = order[1] if tally is not None else rival
         warnings = []
         if rival is not None:
             warnings = self._rival_warnings(
@@ -618,6 +630,9 @@ class Matcher:
                               t.route.report.get("spectral", {}).get("orientation_score"),
                               "goal_residual": fit.get("goal_residual_after"), "map_gap": fit.get("map_gap_after")})
         report[chosen[kept]]["kept"] = True
+        if tally is not None:  # the tie and how it was broken
+            for i, count in zip(order[:2], tally if tally[0] >= tally[1] else tally[::-1]):
+                report[chosen[i]]["votes"] = count
         return Tried(tries[kept], tries, [candidates[i] for i in chosen], report, warnings)
 
     @staticmethod
@@ -681,10 +696,6 @@ class Matcher:
                     {"source->target": pair.tgt_scale}, route, warnings, {})
 
 
-
-JUDGE_MARGIN = 0.05
-
-
 TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")
 TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
@@ -707,6 +718,3 @@ def _judged(options: MatchOptions) -> bool:
     """Whether the route can judge candidates: a direct match refined spectrally, no turn search."""
     return options.template is None and options.spectral_k > 0 and options.turns == 1
 
-
-# a routed candidate whose judge score is within this of the kept one's is a close rival: on the judge's 150
-# calibration pairs (ud2e.match.candidates) no right map (< 5 cm) had one whose map differed, at 0.1 one did
