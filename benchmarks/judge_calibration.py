@@ -89,6 +89,7 @@ def main() -> None:
 
     matcher_module.Matcher._candidate_try = recording_try
     matcher_module.shortlist = lambda candidates, scores, unsure=False: list(range(len(scores)))  # every candidate through the route
+    matcher_module.settled = lambda *args, **kwargs: False
     records = []
     pairs = hard_pairs(data, args.pairs, args.seed) if args.hard else sample_pairs(len(data), args.pairs, args.seed)
     for i, j in pairs:

@@ -140,6 +140,7 @@ def test_a_tie_of_the_judge_goes_to_the_map_more_candidates_reach(monkeypatch):
 
     assets = Path(str(importlib.resources.files("ud2e") / "assets"))
     monkeypatch.setattr(matcher_module, "judge_score", lambda orientation, ratio, belief: 0.0)
+    monkeypatch.setattr(matcher_module, "settled", lambda *args, **kwargs: False)  # route the shortlist
     target = load_mesh(assets / "demo_target.ply")
     truth = np.load(assets / "demo_truth.npz")["target_of_source"]
     result = Matcher.from_checkpoint().match(assets / "demo_source.ply", (target.verts, target.faces),
@@ -148,3 +149,29 @@ def test_a_tie_of_the_judge_goes_to_the_map_more_candidates_reach(monkeypatch):
     kept = [c for c in counted if c.get("kept")]
     assert len(counted) == 2 and len(kept) == 1 and kept[0]["votes"] >= max(c["votes"] for c in counted)
     assert 100 * np.linalg.norm(target.verts[result.correspondence] - target.verts[truth], axis=1).mean() < 3.0
+
+
+def test_a_sure_pair_whose_first_route_keeps_the_orientation_is_settled_by_it():
+    from ud2e.match.candidates import settled
+
+    assert settled(0.85, False, unsure=False, alike=False)
+    assert not settled(0.85, False, unsure=True, alike=False)  # an unsure estimate: the others are routed
+    assert not settled(0.5, False, unsure=False, alike=False)  # a doubtful map
+    assert not settled(0.85, True, unsure=False, alike=False)  # its spectral stage flipped the seed's sense
+    assert not settled(0.85, False, unsure=False, alike=True)  # the identity seed screened much better
+    assert not settled(None, False, unsure=False, alike=False)  # no orientation to read (a point cloud)
+
+
+def test_the_demo_pair_is_settled_by_its_first_route():
+    """Both estimates sure, the first route's map right: one candidate routed, the rest screened only."""
+    import importlib.resources
+    from pathlib import Path
+
+    from ud2e.match.matcher import Matcher
+    from ud2e.match.options import MatchOptions
+
+    assets = Path(str(importlib.resources.files("ud2e") / "assets"))
+    result = Matcher.from_checkpoint().match(assets / "demo_source.ply", assets / "demo_target.ply",
+                                             MatchOptions(picture=False))
+    rows = result.report["frame"]["candidates"]
+    assert [c.get("routed", False) for c in rows].count(True) == 1 and rows[0].get("kept") and len(rows) >= 6

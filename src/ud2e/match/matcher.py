@@ -49,7 +49,7 @@ from ud2e.core.route import (RouteOutcome, complete_route, pair_spectra, refine_
 from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.match.inputs import MeshInput, load_input
 from ud2e.match.candidates import (JUDGE_MARGIN, SEEDS, Candidate, Screen, frame_belief, frame_prior, judge_score,
-                                   votes, screen,
+                                   screen, settled, votes,
                                    screen_score, shortlist)
 from ud2e.match.frames import (FRAME_DOUBT, FRAME_SURE, GIVEN_CHECK_CONFIDENCE, SAME_FRAME_DEGREES, FrameCandidate,
                                frame_candidates,
@@ -588,7 +588,14 @@ class Matcher:
         priors, beliefs = [frame_prior(c) for c in candidates], [frame_belief(c) for c in candidates]
         scores = [screen_score(s, prior) for (_, s), prior in zip(screened.values(), priors)]
         chosen = shortlist(candidates, scores, unsure=any(unsure))
-        tries = [self._candidate_try(candidates[i], shapes, spectra, pair, options, timings) for i in chosen]
+        tries = [self._candidate_try(candidates[chosen[0]], shapes, spectra, pair, options, timings)]
+        first = {} if tries[0].route is None else tries[0].route.report.get("spectral", {})
+        if settled(first.get("orientation_score"), bool(first.get("keeps_sense", {}).get("anchor_weights_tried")),
+                   unsure=any(unsure), alike=any(candidates[i].target is candidates[chosen[0]].target
+                                                 and candidates[i].source is candidates[chosen[0]].source
+                                                 for i in chosen[1:])):
+            chosen = chosen[:1]
+        tries += [self._candidate_try(candidates[i], shapes, spectra, pair, options, timings) for i in chosen[1:]]
         residuals = [t.residual for t in tries]
         finite = [r for r in residuals if np.isfinite(r)]
         floor = min(finite) if finite else 1.0
