@@ -2,7 +2,7 @@
 
     ud2e match SOURCE TARGET -o OUT [--checkpoint CKPT] [--template MESH] [--adapt N]
                [--latent-steps N] [--refine N] [--spectral K | --network-only] [--up-axis AXIS] [--units U] [--overwrite]
-               [--quiet]
+               [--surface-points] [--quiet]
     ud2e match --pairs PAIRS.txt -o OUT [--workers N] [--shard K/N | --shard-from-env] ...
 
 One pair writes its result folder at OUT (`ud2e.match.files`); OUT must not exist or be empty, unless
@@ -63,6 +63,11 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--format", choices=FORMATS, default=None,
                    help="format of the deformed mesh (default: the source's format, PLY for any other)")
     p.add_argument("--npy", action="store_true", help="also write the map as correspondence.npy (int64)")
+    p.add_argument("--surface-points", action="store_true",
+                   help="also write correspondence_points.npz: per source vertex, a point on the target's surface "
+                        "(face index, barycentric coordinates, position), the closest to its deformed position "
+                        "within two rings of its target vertex; needs a target mesh with faces (one pair, not "
+                        "--pairs)")
     p.add_argument("--checkpoint", default=None, help="model checkpoint (default: the bundled model)")
     p.add_argument("--template", default=None, help="watertight mesh to match through, for real scans "
                                                      "(default: none, a direct match)")
@@ -190,6 +195,10 @@ def run(args: argparse.Namespace) -> int:
     if args.checkpoint is None and not checkpoint.is_file():
         raise UsageError(f"no bundled checkpoint at {checkpoint}; pass --checkpoint")
     save_options = {"picture": options.picture, "mesh_format": args.format, "npy": args.npy}
+    if args.surface_points:
+        if args.pairs is not None:  # a batch's resume key does not hold it yet: a rerun would skip the pairs
+            raise UsageError("--surface-points writes one pair's folder; it does not take --pairs yet")
+        save_options["surface_points"] = True
 
     if args.pairs is None and (args.workers != 1 or args.shard is not None or args.shard_from_env):
         raise UsageError("--workers, --shard and --shard-from-env split a batch: they need --pairs FILE")
@@ -218,6 +227,9 @@ def run(args: argparse.Namespace) -> int:
     result = matcher.match(Path(args.inputs[0]), Path(args.inputs[1]), options)
     result.report["timings_s"].update({"import": imported, "checkpoint": loaded})
     print_warnings("match", result.report["warnings"], quiet=args.quiet)
+    if args.surface_points and result.target.is_point_cloud:
+        raise UsageError(f"--surface-points needs a target mesh with faces; {args.inputs[1]} is a point cloud "
+                         f"({len(result.target.verts)} points): nothing written (leave out --surface-points)")
     result.save(out, overwrite=args.overwrite, **save_options)
     print(_summary(out, result.report))
     return 0

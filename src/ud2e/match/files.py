@@ -7,6 +7,9 @@ A result folder holds:
   the `mesh_format` asked for;
 - `correspondence.txt` (and `correspondence.npy` with `npy=True`): per source vertex, the 0-based index of
   its target vertex;
+- `correspondence_points.npz` (with `surface_points=True`; a target mesh, not a point cloud): per source
+  vertex, its point on the target's surface (`MatchResult.surface_points`): `face` (V,) int64, `barycentric`
+  (V, 3) and `points` (V, 3) float64, in the target's frame and units;
 - `report.json`: everything `Matcher.match` reports, plus "files" (what this folder's result wrote);
 - `match.png` (unless `picture=False`): see `ud2e.viz.match_picture`.
 
@@ -32,7 +35,8 @@ from ud2e.outputs import check_output_folder, write_folder
 __all__ = ["RESULT_NAMES", "deformed_suffix", "earlier_report", "write_match_result"]
 
 RESULT_NAMES = (
-    *(f"deformed{s}" for s in MESH_SUFFIXES), "correspondence.txt", "correspondence.npy", "report.json", "match.png",
+    *(f"deformed{s}" for s in MESH_SUFFIXES), "correspondence.txt", "correspondence.npy", "correspondence_points.npz",
+    "report.json", "match.png",
 )
 _FIRST_FORMAT_FILES = ("deformed.ply", "correspondence.txt", "report.json", "match.png")
 
@@ -69,7 +73,8 @@ def _owned_files(folder: Path) -> tuple[str, ...]:
 
 def write_match_result(
     result, out_dir: str | os.PathLike[str], *, overwrite: bool = False, picture: bool = True,
-    mesh_format: str | None = None, npy: bool = False, errors: np.ndarray | None = None, error_unit: str = "",
+    mesh_format: str | None = None, npy: bool = False, surface_points: bool = False, errors: np.ndarray | None = None,
+    error_unit: str = "",
 ) -> Path:
     """Write a `MatchResult` as a result folder (see the module docstring).
 
@@ -80,6 +85,8 @@ def write_match_result(
         picture: render match.png.
         mesh_format: "ply", "obj", "off" or "stl" for the deformed mesh (default: the source's format).
         npy: also write correspondence.npy (int64).
+        surface_points: also write correspondence_points.npz (`MatchResult.surface_points`; timed in
+            report.json as "surface_points").
         errors: (V,) per source vertex, the error of its match against a ground truth, drawn in match.png.
         error_unit: the unit of `errors` for the picture ("cm", say).
 
@@ -88,13 +95,16 @@ def write_match_result(
 
     Raises:
         OutputError: the folder cannot be written, or holds files and `overwrite` is False.
-        ValueError: an unknown `mesh_format`.
+        ValueError: an unknown `mesh_format`, or `surface_points` onto a point-cloud target (nothing written).
     """
     from ud2e.viz.match_picture import render_match_picture
     from ud2e.viz.render import position_colors
 
     out_dir = Path(out_dir)
     suffix = deformed_suffix(result.report.get("source_format"), mesh_format)
+    if surface_points and result.target.is_point_cloud:
+        raise ValueError(f"surface points need a target mesh with faces; the target is a point cloud "
+                         f"({len(result.target.verts)} points)")
     check_output_folder(out_dir, overwrite=overwrite)
     owned = _owned_files(out_dir) if out_dir.is_dir() else ()
     timings = {"write": 0.0, "picture": 0.0}
@@ -113,6 +123,9 @@ def write_match_result(
     }
     if npy:
         files["correspondence.npy"] = timed("write", lambda p: np.save(p, result.correspondence.astype(np.int64)))
+    if surface_points:
+        timings["surface_points"] = 0.0
+        files["correspondence_points.npz"] = timed("surface_points", lambda p: _save_surface_points(p, result))
     if picture:
         title = f"{Path(result.report['source']).name} -> {Path(result.report['target']).name}"
         files["match.png"] = timed("picture", lambda p: render_match_picture(
@@ -127,3 +140,10 @@ def write_match_result(
 
     files["report.json"] = write_report
     return write_folder(out_dir, files, overwrite=overwrite, owned=owned, last="report.json")
+
+
+def _save_surface_points(path: Path, result) -> None:
+    """correspondence_points.npz: the result's surface points (computed here, on first use), uncompressed."""
+    face, barycentric, points = result.surface_points
+    with open(path, "wb") as stream:  # a stream: np.savez appends ".npz" to a path without it
+        np.savez(stream, face=face.astype(np.int64), barycentric=barycentric, points=points)

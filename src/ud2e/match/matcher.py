@@ -63,6 +63,7 @@ from ud2e.match.tries import MAPS_APART, FramedShapes, PairInputs, Tried, Try, m
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.sampling import farthest_point_subsample
+from ud2e.mesh.surface_points import SurfacePoints, closest_points_near_vertices
 from ud2e.mesh.decimate import Decimation
 from ud2e.mesh.frame import input_scale, up_axis_rotation, yaw_rotation
 from ud2e.mesh.io import Mesh
@@ -112,6 +113,21 @@ class MatchResult:
             return self.refined_target_to_source
         return cKDTree(self.deformed).query(self.target.verts)[1].astype(np.int64)
 
+    @cached_property
+    def surface_points(self) -> SurfacePoints:
+        """Per source vertex, a point on the target's surface, in the target's frame: (face (V,), barycentric
+        (V, 3), points (V, 3)), the closest point to its deformed position among the target triangles within
+        two rings of its target vertex (`ud2e.mesh.surface_points`), so that it stays on the part the map
+        chose (a hand resting on a hip does not pull it onto the hip).
+
+        Raises:
+            ValueError: the target is a point cloud (it has no surface).
+        """
+        if self.target.is_point_cloud:
+            raise ValueError(f"surface points need a target mesh with faces; the target is a point cloud "
+                             f"({len(self.target.verts)} points): use the vertex map (correspondence) instead")
+        return closest_points_near_vertices(self.deformed, self.correspondence, self.target.verts, self.target.faces)
+
     def to_source(self, values: np.ndarray) -> np.ndarray:
         """Carry per-target-vertex values (W, ...) (labels, colours, UVs) onto the source: (V, ...)."""
         return carry_attributes(values, self.correspondence, what="target values")
@@ -121,12 +137,12 @@ class MatchResult:
         return carry_attributes(values, self.target_to_source, what="source values")
 
     def save(self, folder: str | os.PathLike[str], *, overwrite: bool = False, picture: bool = True,
-             mesh_format: str | None = None, npy: bool = False) -> Path:
+             mesh_format: str | None = None, npy: bool = False, surface_points: bool = False) -> Path:
         """Write the result folder (see `ud2e.match.files.write_match_result`); returns `folder`."""
         from ud2e.match.files import write_match_result
 
         return write_match_result(self, folder, overwrite=overwrite, picture=picture, mesh_format=mesh_format,
-                                  npy=npy)
+                                  npy=npy, surface_points=surface_points)
 
 
 class Matcher:
