@@ -152,6 +152,17 @@ def test_a_turned_body_is_warned_about(data, tmp_path, capsys):
     assert len(err) == 1 and "deeper along Z than wide along X" in err[0] and "facing +Z" in err[0]
 
 
+def test_the_frame_checks_follow_who_chose_the_frame(data, tmp_path, capsys):
+    """The estimator chose the turn: no chest test (it takes arms held forward for a turned body). An up axis the
+    caller gave is still checked: a Z-up target said to be Y up is flagged."""
+    code, _, err = _match(capsys, data, "body.ply", "body_turned.ply", tmp_path / "estimated", "--frame", "estimate")
+    assert code == 0 and not any("deeper along Z" in line for line in err)
+    code, _, err = _match(capsys, data, "body.ply", "body_zup.ply", tmp_path / "up", "--frame", "estimate",
+                          "--target-up-axis", "y")
+    assert code == 0, err
+    assert sum("not upright" in line and "--target-up-axis" in line for line in err) == 1, err
+
+
 def test_a_stray_object_beside_the_body_is_warned_about(data, tmp_path, capsys):
     code, _, err = _match(capsys, data, "body_and_ball.ply", "body.ply", tmp_path / "out")
     assert code == 0

@@ -2,8 +2,9 @@
 in a seeded random 3D orientation), each asserted near the error the final code measured, so that a change that
 loses accuracy fails here and not only in a benchmark nobody reran. The pairs: two typical ones per set, a pair
 the former judge matched wrong (FAUST 018 -> 031: 44.5, now 2.2) and one whose map the former spectral stage
-swapped limbs in (001 -> 044: FAUST 7.39, FAUST_r 5.88). Reads ../shared/data (research use only); skips
-without it."""
+swapped limbs in (001 -> 044: FAUST 7.39, FAUST_r 5.88). None of these right maps is warned about: 018 has its
+arms held forward (FAUST pose 8), which the chest test of a given frame takes for a turned body, and the frame
+here is estimated. Reads ../shared/data (research use only); skips without it."""
 
 from pathlib import Path
 
@@ -40,3 +41,4 @@ def test_a_stress_pair_is_matched_as_accurately_as_measured(matcher, which):
     geo, _ = normalized_pair_distances(tgt[0], tgt[1], result.correspondence[src_rows], tgt_rows)
     error = 100 * float(np.mean(geo))
     assert error <= SLACK * MEASURED[which], f"{which}: {error:.2f} against {MEASURED[which]:.2f} measured"
+    assert result.report["warnings"] == []

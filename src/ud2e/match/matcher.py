@@ -418,8 +418,8 @@ class Matcher:
         clock = time.perf_counter()
         src_rot, tgt_rot = src_frame.rotation, tgt_frame.rotation
         src_verts, tgt_verts = src_scale * src_mesh.verts @ src_rot.T, tgt_scale * tgt_mesh.verts @ tgt_rot.T
-        warnings = orientation_warnings(src_verts, f"source {names[0]}")
-        warnings += orientation_warnings(tgt_verts, f"target {names[1]}", option="--target-up-axis")
+        warnings = _frame_warnings(src_verts, f"source {names[0]}", options.frame_mode("source"))
+        warnings += _frame_warnings(tgt_verts, f"target {names[1]}", options.frame_mode("target"))
         src = self._prepare(src_mesh, src_verts, options.seed, "source")
         # The same seed for both: a shape is always prepared the same way, so a shape matched onto itself meets
         # the network's self-referenced prediction exactly (`ud2e.core.inference`) and does not move.
@@ -695,9 +695,9 @@ class Matcher:
         src, tgt = shapes.get("source", candidate.source), shapes.get("target", candidate.target)
         src_rot, tgt_rot = candidate.source.rotation, candidate.target.rotation
         src_verts = pair.src_scale * pair.src_mesh.verts @ src_rot.T
-        warnings = orientation_warnings(src_verts, f"source {pair.names[0]}")
-        warnings += orientation_warnings(pair.tgt_scale * pair.tgt_mesh.verts @ tgt_rot.T, f"target {pair.names[1]}",
-                                         option="--target-up-axis")
+        warnings = _frame_warnings(src_verts, f"source {pair.names[0]}", options.frame_mode("source"))
+        warnings += _frame_warnings(pair.tgt_scale * pair.tgt_mesh.verts @ tgt_rot.T, f"target {pair.names[1]}",
+                                    options.frame_mode("target"))
         warnings += [f"source {pair.names[0]}: {w}" for w in src.warnings]
         warnings += [f"target {pair.names[1]}: {w}" for w in tgt.warnings]
         if candidate.seed == "network":
@@ -741,3 +741,14 @@ def _judged(options: MatchOptions) -> bool:
     """Whether the route can judge candidates: a direct match refined spectrally, no turn search."""
     return options.template is None and options.spectral_k > 0 and options.turns == 1
 
+
+def _frame_warnings(verts: np.ndarray, name: str, mode: str) -> list[str]:
+    """The checks of an input's frame (`ud2e.mesh.checks.orientation_warnings`) for what the caller chose: both
+    with --frame given; only the up axis where the estimator chose the turn ("estimate-turn"); none where it
+    chose the whole frame ("estimate"): it decided up and facing, the judge the candidates, and the route's own
+    doubts are the "may be wrong" warnings (the chest test flags arms held forward as a turned body: FAUST poses
+    6 and 8, a third of the right maps of the stress sets)."""
+    option = "--up-axis" if name.startswith("source") else "--target-up-axis"
+    if mode == "estimate":
+        return []
+    return orientation_warnings(verts, name, option=option, facing=mode == "given")

@@ -109,13 +109,15 @@ def component_warnings(
     return warnings
 
 
-def orientation_warnings(verts: Float[np.ndarray, "V 3"], name: str, *, option: str = "--up-axis") -> list[str]:
-    """Warnings when a shape, already in the network's frame, is not upright or is turned sideways.
+def orientation_warnings(verts: Float[np.ndarray, "V 3"], name: str, *, option: str = "--up-axis",
+                         facing: bool = True) -> list[str]:
+    """Warnings when a shape, already in the network's frame, is not upright or (with `facing`) turned sideways.
 
     Args:
         verts: (V, 3) the shape after the up-axis rotation.
         name: how the warning names it.
         option: the option the warning suggests for another up axis.
+        facing: also check that it faces +Z (leave it out where the facing was estimated, not given).
     """
     extent = np.ptp(np.asarray(verts, dtype=np.float64), axis=0)
     size = "x".join(f"{e:.3g}" for e in extent)
@@ -124,6 +126,8 @@ def orientation_warnings(verts: Float[np.ndarray, "V 3"], name: str, *, option: 
         return [f"{name}: not upright: its extent is {size} along X, Y, Z, tallest along {_AXES[tallest]}, "
                 f"but the model expects Y up; if {_AXES[tallest]} is up, pass {option} "
                 f"{_AXES[tallest].lower()} (or -{_AXES[tallest].lower()})"]
+    if not facing:
+        return []
     verts = np.asarray(verts, dtype=np.float64)
     low, high = verts[:, 1].min() + np.array(TURNED_BAND) * extent[1]
     chest = verts[(verts[:, 1] >= low) & (verts[:, 1] <= high)]
