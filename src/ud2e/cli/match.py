@@ -112,7 +112,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--network-only", action="store_true",
                    help="the network's deformation alone, no spectral refinement (about 0.3 s a pair after "
                         "start-up); the same as --spectral 0")
-    p.add_argument("--partial", action="store_true", help="one-sided Chamfer from the target (scans with holes)")
+    whole = p.add_mutually_exclusive_group()
+    whole.add_argument("--partial", dest="partial", action="store_const", const=True, default=None,
+                       help="the target is part of a body (one view, holes): the partial route, which marks the "
+                            "source vertices without a counterpart (-1 in correspondence.txt); default: detected "
+                            "from the target's boundary (ud2e.match.partial)")
+    whole.add_argument("--whole", dest="partial", action="store_const", const=False,
+                       help="the target is a whole body, whatever its boundary: never the partial route")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchies")
     p.add_argument("--no-picture", action="store_true", help="do not render match.png")
     add_threads_argument(p)
@@ -173,7 +179,12 @@ def _shard(args: argparse.Namespace) -> tuple[int, int] | None:
 
 def _summary(folder: Path, report: dict) -> str:
     chamfer = report["chamfer"]
-    return f"{folder}: chamfer {chamfer['before']:.4g} -> {chamfer['after']:.4g} ({chamfer['units']})"
+    line = f"{folder}: chamfer {chamfer['before']:.4g} -> {chamfer['after']:.4g} ({chamfer['units']})"
+    partial = report.get("partial", {})
+    if partial.get("route") == "partial":
+        line += (f"; partial target: {partial['source_vertices_without_counterpart']} of "
+                 f"{report['vertices']['source']} source vertices without a counterpart (-1)")
+    return line
 
 
 def run(args: argparse.Namespace) -> int:

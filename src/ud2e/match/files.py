@@ -6,7 +6,7 @@ A result folder holds:
   frame and units; `<ext>` is the source file's format when it is one of PLY, OBJ, OFF, STL, else PLY, or
   the `mesh_format` asked for;
 - `correspondence.txt` (and `correspondence.npy` with `npy=True`): per source vertex, the 0-based index of
-  its target vertex;
+  its target vertex, or -1 for a vertex without a counterpart in a partial target (`MatchResult.visible`);
 - `correspondence_points.npz` (with `surface_points=True`; a target mesh, not a point cloud): per source
   vertex, its point on the target's surface (`MatchResult.surface_points`): `face` (V,) int64, `barycentric`
   (V, 3) and `points` (V, 3) float64, in the target's frame and units;
@@ -32,7 +32,7 @@ import numpy as np
 from ud2e.mesh.io import MESH_SUFFIXES, save_mesh
 from ud2e.outputs import check_output_folder, write_folder
 
-__all__ = ["RESULT_NAMES", "deformed_suffix", "earlier_report", "write_match_result"]
+__all__ = ["RESULT_NAMES", "deformed_suffix", "earlier_report", "write_match_result", "written_map"]
 
 RESULT_NAMES = (
     *(f"deformed{s}" for s in MESH_SUFFIXES), "correspondence.txt", "correspondence.npy", "correspondence_points.npz",
@@ -119,10 +119,10 @@ def write_match_result(
     colors = position_colors(result.source.verts)
     files = {
         f"deformed{suffix}": timed("write", lambda p: save_mesh(p, result.deformed, result.source.faces, colors)),
-        "correspondence.txt": timed("write", lambda p: np.savetxt(p, result.correspondence, fmt="%d")),
+        "correspondence.txt": timed("write", lambda p: np.savetxt(p, written_map(result), fmt="%d")),
     }
     if npy:
-        files["correspondence.npy"] = timed("write", lambda p: np.save(p, result.correspondence.astype(np.int64)))
+        files["correspondence.npy"] = timed("write", lambda p: np.save(p, written_map(result)))
     if surface_points:
         timings["surface_points"] = 0.0
         files["correspondence_points.npz"] = timed("surface_points", lambda p: _save_surface_points(p, result))
@@ -130,7 +130,7 @@ def write_match_result(
         title = f"{Path(result.report['source']).name} -> {Path(result.report['target']).name}"
         files["match.png"] = timed("picture", lambda p: render_match_picture(
             p, result.source, result.target, result.deformed, result.correspondence, title=title,
-            frame=result.report.get("frame"), errors=errors, error_unit=error_unit,
+            frame=result.report.get("frame"), errors=errors, error_unit=error_unit, visible=result.visible,
         ))
 
     def write_report(path: Path) -> None:
@@ -140,6 +140,15 @@ def write_match_result(
 
     files["report.json"] = write_report
     return write_folder(out_dir, files, overwrite=overwrite, owned=owned, last="report.json")
+
+
+def written_map(result) -> np.ndarray:
+    """(V,) int64 the map as correspondence.txt holds it: -1 for a source vertex without a counterpart in a
+    partial target (`MatchResult.visible`)."""
+    correspondence = result.correspondence.astype(np.int64)
+    if result.visible is None:
+        return correspondence
+    return np.where(result.visible, correspondence, -1)
 
 
 def _save_surface_points(path: Path, result) -> None:

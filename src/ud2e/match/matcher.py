@@ -59,6 +59,7 @@ from ud2e.match.options import MatchOptions
 from ud2e.match.report import build_report, result_in_target_frame
 from ud2e.match.shape_cache import ShapeCache, content_key
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
+from ud2e.match.partial import is_partial, match_partial
 from ud2e.match.tries import MAPS_APART, FramedShapes, PairInputs, Tried, Try, maps_apart, size_warnings
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh
@@ -96,6 +97,9 @@ class MatchResult:
         report: what report.json holds.
         refined_target_to_source: (W,) the spectral refinement's map the other way; None without it, and None
             when the deformation was refitted to the map (`target_to_source` then reads the refitted deformation).
+        visible: (V,) bool, for a partial target (`ud2e.match.partial`): whether the source vertex has a
+            counterpart in the target; its `correspondence` is then the target vertex nearest its deformed
+            position, and correspondence.txt holds -1. None for a whole target (every vertex has one).
     """
 
     source: Mesh
@@ -104,6 +108,7 @@ class MatchResult:
     correspondence: np.ndarray
     report: dict
     refined_target_to_source: np.ndarray | None = None
+    visible: np.ndarray | None = None
 
     @cached_property
     def target_to_source(self) -> np.ndarray:
@@ -219,8 +224,8 @@ class Matcher:
                 transforms = predict_transforms(self.model, src.inputs, tgt.inputs, self_reference=True)
             else:
                 transforms = NodeTransforms(prediction.rot.to(self.device), prediction.trans.to(self.device))
-            centred = float(alignment_chamfer(src.verts, tgt.verts, partial=options.partial))
-            predicted = self._chamfer(src, tgt, transforms, options.partial)
+            centred = float(alignment_chamfer(src.verts, tgt.verts, partial=options.one_sided))
+            predicted = self._chamfer(src, tgt, transforms, options.one_sided)
         stages = {"network": {"chamfer_before": centred, "chamfer_after": predicted}}
         timings["network"] += time.perf_counter() - clock
 
@@ -242,7 +247,7 @@ class Matcher:
         if options.latent_steps > 0:
             latent = optimize_target_latent(
                 model, src.inputs, tgt.inputs, src.verts, src.nodes, src.anchors, tgt.verts,
-                steps=options.latent_steps, lr=options.latent_lr, partial=options.partial,
+                steps=options.latent_steps, lr=options.latent_lr, partial=options.one_sided,
             )
             transforms = latent.transforms
             stages["latent"] = {"chamfer_before": latent.chamfer_before, "chamfer_after": latent.chamfer_after,
@@ -254,7 +259,7 @@ class Matcher:
             weight = self.config.losses.arap if options.arap_weight is None else options.arap_weight
             refined = refine_node_transforms(
                 src.verts, src.nodes, src.anchors, src.graph_edge_index, transforms, tgt.verts,
-                steps=options.refine_steps, lr=options.refine_lr, arap_weight=weight, partial=options.partial,
+                steps=options.refine_steps, lr=options.refine_lr, arap_weight=weight, partial=options.one_sided,
             )
             transforms = refined.transforms
             stages["refine"] = {"chamfer_before": refined.chamfer_before, "chamfer_after": refined.chamfer_after,
@@ -513,6 +518,19 @@ class Matcher:
         timings = dict.fromkeys(("load", "prepare", "network", "adapt", "latent", "refine", "deformation",
                                  "screen", "spectral", "fit"), 0.0)
         pair = self._inputs(source, target, options, timings)
+        partial, ratio = is_partial(pair.tgt_mesh, options)
+        if partial:
+            return match_partial(self, pair, options, timings, ratio)
+        result = self._match_inputs(pair, options, timings)
+        result.report["partial"] = {"route": "whole", "boundary_ratio": round(ratio, 4),
+                                    "detected": options.partial is None}
+        return result
+
+    # ------------------------------------------------------------------------------------------ match stages
+
+    def _match_inputs(self, pair: PairInputs, options: MatchOptions, timings: dict) -> MatchResult:
+        """The stages after the inputs: the candidates and their tries, the judge, the check of given frames,
+        the result in the target's frame, the report."""
         tried = self._judged_tries(pair, options, timings) if _judged(options) else None
         if tried is None:  # no route to judge by, or no eigenbasis to screen with
             tried = self._single_try(pair, options, timings)
@@ -524,8 +542,6 @@ class Matcher:
         report = build_report(pair, tried, options, chamfer, correspondence, given_check, timings, warnings, self)
         return MatchResult(pair.src_mesh, pair.tgt_mesh, deformed, correspondence, report, refined_t2s)
 
-    # ------------------------------------------------------------------------------------------ match stages
-
     def _inputs(self, source: MeshInput, target: MeshInput, options: MatchOptions, timings: dict) -> PairInputs:
         """The validated inputs, their unit scales and their frame estimates."""
         clock = time.perf_counter()
@@ -533,20 +549,26 @@ class Matcher:
         tgt_in = load_input(target, "target", allow_point_cloud=True)
         timings["load"] += time.perf_counter() - clock
         clock = time.perf_counter()
-        estimates, keys = [], (content_key(src_in.mesh), content_key(tgt_in.mesh))
-        for role, loaded, key in (("source", src_in, keys[0]), ("target", tgt_in, keys[1])):
-            mode = options.frame_mode(role)
-            given = up_axis_rotation(options.source_up if role == "source" else options.target_up)
-            up = given[1] if mode == "estimate-turn" else None
-            estimates.append(None if mode == "given" else self._cache.get(
-                (key, "estimate", None if up is None else tuple(np.round(up, 9))),
-                lambda mesh=loaded.mesh, up=up: self._estimate_frame(mesh, up)))
+        keys = (content_key(src_in.mesh), content_key(tgt_in.mesh))
+        estimates = [self._input_estimate(loaded.mesh, key, role, options)
+                     for role, loaded, key in (("source", src_in, keys[0]), ("target", tgt_in, keys[1]))]
         timings["prepare"] += time.perf_counter() - clock
         scales = input_scale(src_in.mesh.verts, options.units), input_scale(tgt_in.mesh.verts, options.units)
         warnings = [*src_in.warnings, *tgt_in.warnings, *size_warnings((src_in.mesh, tgt_in.mesh), scales, options)]
         return PairInputs(src_in.mesh, tgt_in.mesh, (src_in.name, tgt_in.name),
                      None if src_in.path is None else src_in.path.suffix.lower(), *scales, tuple(estimates),
                      warnings, keys)
+
+    def _input_estimate(self, mesh: Mesh, key: str, role: str, options: MatchOptions):
+        """An input's frame estimate (cached by its content), constrained to its up axis where one is given;
+        None where its frame is given."""
+        mode = options.frame_mode(role)
+        if mode == "given":
+            return None
+        given = up_axis_rotation(options.source_up if role == "source" else options.target_up)
+        up = given[1] if mode == "estimate-turn" else None
+        return self._cache.get((key, "estimate", None if up is None else tuple(np.round(up, 9))),
+                               lambda: self._estimate_frame(mesh, up))
 
     def _single_try(self, pair: PairInputs, options: MatchOptions, timings: dict) -> Tried:
         """The pair in one frame per input, one seed (the network's): the route, when there is one, cannot judge
@@ -708,7 +730,7 @@ class Matcher:
             deformed = np.asarray(src.verts, dtype=np.float64) - src.center + tgt.center
             count = src.prepared.nodes.shape[0]
             transforms = NodeTransforms(torch.eye(3).repeat(count, 1, 1), torch.zeros(count, 3))
-            centred = float(alignment_chamfer(src.prepared.verts, tgt.prepared.verts, partial=options.partial))
+            centred = float(alignment_chamfer(src.prepared.verts, tgt.prepared.verts, partial=options.one_sided))
             stages = {"identity": {"chamfer_before": centred, "chamfer_after": centred}}
             timings["deformation"] += time.perf_counter() - clock
         route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=pair.tgt_scale,

@@ -29,7 +29,10 @@ class MatchOptions:
         refine_steps: Adam steps on the node transforms (0: off).
         refine_lr: their learning rate.
         arap_weight: ARAP weight of the refinement; None takes the checkpoint's `LossWeights.arap`.
-        partial: one-sided Chamfer from the target (scans with holes) in both stages.
+        partial: the target holds only part of a body (one view, holes): None (the default) detects it from
+            the target's boundary, True forces the partial route, False rules it out (`ud2e.match.partial`).
+            The partial route's fit, and with True the --latent-steps and --refine stages, use a one-sided
+            Chamfer from the target.
         seed: seeds the randomized Graclus of every hierarchy.
         picture: render match.png (when saved).
         up_axis: the up axis of the source and the template ("y", "z", "x", "-y", "-z", "-x"), rotated onto
@@ -65,7 +68,7 @@ class MatchOptions:
     refine_steps: int = 0
     refine_lr: float = 2e-3
     arap_weight: float | None = None
-    partial: bool = False
+    partial: bool | None = None
     seed: int = 0
     picture: bool = True
     up_axis: str | None = None
@@ -133,6 +136,11 @@ class MatchOptions:
         frame is constrained by an up axis the caller gave."""
         given = self.up_axis if role == "source" else (self.target_up_axis or self.up_axis)
         return "estimate-turn" if self.frame == "estimate" and given is not None else self.frame
+
+    @property
+    def one_sided(self) -> bool:
+        """Whether the Chamfer terms are one-sided, from the target (`partial` True)."""
+        return bool(self.partial)
 
     @property
     def spectral(self) -> SpectralSettings:

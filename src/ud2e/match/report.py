@@ -43,10 +43,10 @@ def result_in_target_frame(pair: PairInputs, best: Try, options: MatchOptions):
     target = pair.tgt_mesh.verts
     chamfer = {"before": chamfer_np(centred, target), "after": chamfer_np(deformed, target),
                "units": "target units squared", "before_is": "source centred on the target's centre"}
-    if options.partial:
+    if options.one_sided:
         chamfer["one_sided_before"] = chamfer_np(target, centred, one_sided=True)
         chamfer["one_sided_after"] = chamfer_np(target, deformed, one_sided=True)
-    warnings += map_warnings(chamfer, correspondence, target, options.partial)
+    warnings += map_warnings(chamfer, correspondence, target, options.one_sided)
     return deformed, correspondence, refined_t2s, chamfer, warnings
 
 
@@ -109,7 +109,7 @@ def build_report(pair: PairInputs, tried: Tried, options: MatchOptions, chamfer:
         "chamfer": chamfer,
         "stages": best.stages,
         "stage_chamfer": "on the decimated meshes, in the units of the stage's fixed shape, squared; "
-                         + ("one-sided, target -> deformed (--partial)" if options.partial else "symmetric"),
+                         + ("one-sided, target -> deformed (--partial)" if options.one_sided else "symmetric"),
         "options": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(options).items()},
         "timings_s": timings,
         "warnings": warnings,

@@ -33,10 +33,12 @@ __all__ = ["ERROR_TOP", "error_colors", "match_colors", "render_match_picture"]
 ERROR_TOP = {"cm": 10.0, "mm": 100.0, "m": 0.1}  # the error panel's colour scale, 0 to this, per unit
 
 VIEWS = (0.0, 90.0)  # front, left side
+HIDDEN_GREY = 0.62  # source vertices without a counterpart in a partial target
 
 
 def match_colors(
-    source_verts: Float[np.ndarray, "V 3"], correspondence: Int[np.ndarray, " V"], target_verts: Float[np.ndarray, "W 3"]
+    source_verts: Float[np.ndarray, "V 3"], correspondence: Int[np.ndarray, " V"], target_verts: Float[np.ndarray, "W 3"],
+    visible: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Colours of the source (its position map) and of the target (through the correspondence).
 
@@ -44,6 +46,8 @@ def match_colors(
         source_verts: (V, 3) source at rest.
         correspondence: (V,) target vertex of every source vertex.
         target_verts: (W, 3) target.
+        visible: (V,) bool, for a partial target: the source vertices with a counterpart; the others are grey
+            and colour no target vertex. None: all of them.
 
     Returns:
         (V, 3) source colours, (W, 3) target colours in [0, 1], and the share of target vertices the map hits.
@@ -53,10 +57,14 @@ def match_colors(
     if len(correspondence) and (correspondence.min() < 0 or correspondence.max() >= len(target_verts)):
         raise ValueError(f"correspondence must index the {len(target_verts)} target vertices")
     colors = position_colors(source_verts)
-    count = np.bincount(correspondence, minlength=len(target_verts))
-    sums = np.stack([np.bincount(correspondence, weights=colors[:, c], minlength=len(target_verts))
+    used = np.ones(len(correspondence), dtype=bool) if visible is None else np.asarray(visible, dtype=bool)
+    count = np.bincount(correspondence[used], minlength=len(target_verts))
+    sums = np.stack([np.bincount(correspondence[used], weights=colors[used, c], minlength=len(target_verts))
                      for c in range(3)], axis=1)
+    colors[~used] = HIDDEN_GREY
     hit = count > 0
+    if not hit.any():  # no source vertex has a counterpart: the target is grey too
+        return colors, np.full((len(target_verts), 3), HIDDEN_GREY), 0.0
     target_colors = np.empty((len(target_verts), 3))
     target_colors[hit] = sums[hit] / count[hit, None]
     if not hit.all():
@@ -122,6 +130,7 @@ def render_match_picture(
     frame: dict | None = None,
     errors: np.ndarray | None = None,
     error_unit: str = "",
+    visible: np.ndarray | None = None,
     max_faces: int = 30000,
     max_points: int = 30000,
 ) -> Path:
@@ -139,6 +148,8 @@ def render_match_picture(
         errors: (V,) error of every source vertex's match against a ground truth, or None.
         error_unit: the unit of `errors`: "cm", "mm" or "m" draw them on the absolute scale ERROR_TOP (10 cm
             and above yellow), any other on 0 to their 95th percentile; the colour bar says which.
+        visible: (V,) bool for a partial target (`MatchResult.visible`): the source vertices without a
+            counterpart are drawn grey; None: every vertex has one.
         max_faces: meshes with more faces are drawn decimated.
         max_points: point clouds with more points are drawn subsampled.
 
@@ -152,7 +163,7 @@ def render_match_picture(
     if deformed.shape != source.verts.shape:
         raise ValueError(f"deformed must be {source.verts.shape} like the source, got {deformed.shape}")
     correspondence = np.asarray(correspondence, dtype=np.int64)
-    src_colors, tgt_colors, reached = match_colors(source.verts, correspondence, target.verts)
+    src_colors, tgt_colors, reached = match_colors(source.verts, correspondence, target.verts, visible)
     src_verts, tgt_verts, def_verts = source.verts @ src_rot.T, target.verts @ tgt_rot.T, deformed @ tgt_rot.T
     s_verts, s_faces, s_colors, reduction = _for_drawing(src_verts, source.faces, src_colors, max_faces, max_points)
     d_verts, d_faces, d_colors, _ = _for_drawing(def_verts, source.faces, src_colors, max_faces, max_points, reduction)
@@ -160,7 +171,8 @@ def render_match_picture(
     panels = [
         Panel(s_verts, s_faces, s_colors, "source"),
         Panel(t_verts, t_faces, t_colors, f"target through correspondence.txt\n({100 * reached:.0f}% of it reached)"),
-        Panel(d_verts, d_faces, d_colors, "source deformed onto the target"),
+        Panel(d_verts, d_faces, d_colors, "source deformed onto the target" if visible is None else
+              f"source deformed onto the target\n(grey: {100 * (1 - np.mean(visible)):.0f}% without a counterpart)"),
     ]
     if errors is not None:
         # An absolute scale where the unit has one (so that a good match looks good): 0 to ERROR_TOP[unit].

@@ -1,0 +1,144 @@
+"""The partial route: a target that holds only part of a body (what one depth camera sees, a scan with holes).
+
+A partial target is told from a whole one by its boundary (`boundary_ratio`: the length of its boundary edges
+over the square root of its area, 0 on a closed surface). Measured on FAUST bodies: 0 on every registration,
+FAUST_r remesh, QEM simplification and synthetic body; 16-21 for one view (`ud2e.mesh.scan_cuts.single_view`);
+4.3 with 10% of the area removed in 8 holes; 0.34-0.5 for one hole of 0.5-1% of it. The Laplace-Beltrami bases of
+a part are not those of the whole, so the default route's ZoomOut cannot be right between them (on a single view
+the target falls apart into pieces and the route keeps the network's map alone). The partial route instead:
+
+1. fits the network's deformation of the whole source one-sidedly to the target (each target point pulls the
+   nearest deformed source point; FIT_STEPS Adam steps on the node transforms with the ARAP term), so the parts
+   of the source that the target lacks follow their neighbours (`ud2e.match.refine`);
+2. completes the target with them: the deformed source vertices further than HIDDEN_DISTANCE from the target's
+   surface, or facing away from it there, join the target's vertices in a proxy point cloud of a whole body;
+3. matches the source onto the proxy with the default route (candidates, the judge, ZoomOut on point-cloud
+   bases): a source vertex that lands on a target vertex is visible, one that lands on the completion has no
+   counterpart in the target (`MatchResult.visible` False, -1 in correspondence.txt).
+
+Shapes: source (V, 3), target (W, 3), completion (C, 3), proxy (W + C, 3).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ud2e.match.options import MatchOptions
+from ud2e.match.report import chamfer_np
+from ud2e.match.shape_cache import content_key
+from ud2e.match.tries import PairInputs
+from ud2e.mesh.closest import closest_points_on_mesh
+from ud2e.mesh.io import Mesh
+
+if TYPE_CHECKING:
+    from ud2e.match.matcher import Matcher, MatchResult
+
+__all__ = ["FIT_STEPS", "HIDDEN_DISTANCE", "PARTIAL_BOUNDARY", "boundary_ratio", "is_partial", "lacking",
+           "match_partial"]
+
+PARTIAL_BOUNDARY = 1.0  # boundary length / sqrt(area) above which a target is partial (see the module docstring)
+FIT_STEPS = 60  # Adam steps of the one-sided fit of the first step
+HIDDEN_DISTANCE = 0.02  # metres: a deformed source vertex further than this from the target's surface is lacking
+# the checks of a whole body that a part of one fails by nature (an arm seen apart from the torso)
+_IN_PIECES = re.compile(r"connected components|a separate part of")
+
+
+def boundary_ratio(verts: np.ndarray, faces: np.ndarray) -> float:
+    """The length of a mesh's boundary edges (edges of one triangle) over the square root of its area; 0 for a
+    closed surface (and for a point cloud, which has no boundary to measure)."""
+    if len(faces) == 0:
+        return 0.0
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    unique, counts = np.unique(edges, axis=0, return_counts=True)
+    boundary = unique[counts == 1]
+    triangles = verts[faces]
+    area = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]),
+                                axis=1).sum()
+    if area <= 0.0:
+        return 0.0
+    return float(np.linalg.norm(verts[boundary[:, 0]] - verts[boundary[:, 1]], axis=1).sum() / np.sqrt(area))
+
+
+def is_partial(target: Mesh, options: MatchOptions) -> tuple[bool, float]:
+    """Whether the partial route runs (`options.partial`: True forces it, False rules it out, None detects it
+    from the boundary), and the target's `boundary_ratio`. Never through a template (`options.template`: its
+    route has its own one-sided Chamfer with partial=True)."""
+    ratio = boundary_ratio(target.verts, target.faces)
+    if options.template is not None:
+        return False, ratio
+    if options.partial is not None:
+        return bool(options.partial), ratio
+    return ratio > PARTIAL_BOUNDARY, ratio
+
+
+def lacking(deformed: np.ndarray, source_faces: np.ndarray, target: Mesh, distance: float) -> np.ndarray:
+    """(V,) bool: the deformed source vertices that the target lacks: further than `distance` (target units)
+    from its surface (from its points, for a point cloud), or facing away from the surface where it is nearest
+    (the back of a body seen from the front lies near its front)."""
+    if target.is_point_cloud:
+        return cKDTree(target.verts).query(deformed)[0] > distance
+    face, bary = closest_points_on_mesh(deformed, target.verts, target.faces)
+    nearest = np.einsum("pk,pkd->pd", bary, target.verts[target.faces[face]])
+    triangles = target.verts[target.faces]
+    face_normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    return (np.linalg.norm(deformed - nearest, axis=1) > distance) | (
+        np.einsum("pd,pd->p", _vertex_normals(deformed, source_faces), face_normals[face]) < 0.0)
+
+
+def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, timings: dict,
+                  ratio: float) -> MatchResult:
+    """The partial route (the module docstring) on validated inputs; the result holds `visible`."""
+    from ud2e.match.matcher import MatchResult
+
+    fit_options = replace(options, partial=True, spectral_k=0, adapt_steps=0,
+                          refine_steps=max(options.refine_steps, FIT_STEPS))
+    first = matcher._match_inputs(pair, fit_options, timings)
+    target = pair.tgt_mesh.verts
+    whole = replace(options, partial=False)
+    missing = lacking(first.deformed, pair.src_mesh.faces, pair.tgt_mesh, HIDDEN_DISTANCE / pair.tgt_scale)
+    proxy = Mesh(np.concatenate([target, first.deformed[missing]]), np.zeros((0, 3), dtype=np.int64))
+    key = content_key(proxy)
+    proxy_pair = replace(pair, tgt_mesh=proxy, keys=(pair.keys[0], key), warnings=[],
+                         estimates=(pair.estimates[0], matcher._input_estimate(proxy, key, "target", whole)))
+    second = matcher._match_inputs(proxy_pair, whole, timings)
+    visible = second.correspondence < len(target)
+    correspondence = second.correspondence.copy()
+    if (~visible).any():  # a target vertex all the same (the nearest to the deformed vertex): the API stays complete
+        correspondence[~visible] = cKDTree(target).query(second.deformed[~visible])[1]
+    report = dict(second.report, target=pair.names[1], warnings=_warnings(first, second, pair))
+    report["vertices"] = dict(second.report["vertices"], target=len(target))
+    report["target_is_point_cloud"] = pair.tgt_mesh.is_point_cloud
+    report["chamfer"] = dict(first.report["chamfer"], after=chamfer_np(second.deformed, target),
+                             one_sided_after=chamfer_np(target, second.deformed, one_sided=True))
+    report["partial"] = {
+        "route": "partial", "boundary_ratio": round(ratio, 4), "detected": options.partial is None,
+        "fit_steps": fit_options.refine_steps, "hidden_distance": HIDDEN_DISTANCE,
+        "completion_points": int(missing.sum()), "source_vertices_without_counterpart": int((~visible).sum()),
+    }
+    t2s = second.target_to_source[:len(target)]
+    return MatchResult(pair.src_mesh, pair.tgt_mesh, second.deformed, correspondence, report, t2s, visible)
+
+
+def _warnings(first: MatchResult, second: MatchResult, pair: PairInputs) -> list[str]:
+    """The inputs' warnings once, the first step's about the target, the route's about the map."""
+    seen, out = set(), []
+    for line in [*pair.warnings, *first.report["warnings"], *second.report["warnings"]]:
+        if line not in seen and not (line.startswith("target") and _IN_PIECES.search(line)):  # expected of a part
+            seen.add(line)
+            out.append(line)
+    return out
+
+
+def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V, 3) area-weighted vertex normals (not normalized: only their directions are compared)."""
+    triangles = verts[faces]
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    out = np.zeros_like(verts)
+    for corner in range(3):
+        np.add.at(out, faces[:, corner], normals)
+    return out

@@ -1,0 +1,73 @@
+"""Partial targets (`ud2e.match.partial`) with the bundled models: a small body matched onto one view and onto a
+holed copy of another pose of it, each error asserted on the visible part. Measured (the partial route against
+the code before it): one view 2.47 against 6.14 cm (then warned "may be wrong"), holes 1.45 against 2.17 cm;
+onto the whole target the same vertices score 0.78 and 0.70."""
+
+import numpy as np
+import pytest
+
+from ud2e.data.posed import one_person_poses
+from ud2e.match import Matcher, MatchOptions
+from ud2e.match.partial import PARTIAL_BOUNDARY, boundary_ratio, is_partial
+from ud2e.mesh.io import Mesh
+from ud2e.mesh.scan_cuts import cut_holes, single_view, view_direction
+
+DOUBT = "the map may be wrong"
+
+
+@pytest.fixture(scope="module")
+def bodies():
+    source, target = one_person_poses(2, seed=0)
+    return ((np.asarray(source.verts, dtype=np.float64), np.asarray(source.faces)),
+            (np.asarray(target.verts, dtype=np.float64), np.asarray(target.faces)))
+
+
+@pytest.fixture(scope="module")
+def matcher():
+    return Matcher.from_checkpoint()
+
+
+def _visible_error_cm(result, cut, target_verts) -> float:
+    seen = np.zeros(len(target_verts), dtype=bool)
+    seen[cut.kept] = True  # source vertex k's counterpart is target vertex k
+    mapped = target_verts[cut.kept[result.correspondence]]
+    return 100 * float(np.linalg.norm(mapped - target_verts, axis=1)[seen].mean())
+
+
+def test_one_view_of_a_small_body(matcher, bodies):
+    source, (verts, faces) = bodies
+    cut = single_view(verts, faces, view_direction(0))
+    result = matcher.match(source, (cut.verts, cut.faces), MatchOptions(picture=False))
+    assert result.report["partial"]["route"] == "partial" and result.report["partial"]["detected"]
+    assert _visible_error_cm(result, cut, verts) < 3.2  # measured 2.47 (before: 6.14)
+    assert not any(w.startswith(DOUBT) for w in result.report["warnings"])
+    seen = np.isin(np.arange(len(verts)), cut.kept)
+    assert (~result.visible[~seen]).mean() > 0.5  # hidden source vertices are marked (measured 0.66)
+    assert result.correspondence.min() >= 0 and result.target_to_source.shape == (len(cut.verts),)
+
+
+def test_a_holed_copy_of_a_small_body(matcher, bodies):
+    source, (verts, faces) = bodies
+    cut = cut_holes(verts, faces, share=0.1, patches=8, seed=0)
+    result = matcher.match(source, (cut.verts, cut.faces), MatchOptions(picture=False))
+    assert result.report["partial"]["route"] == "partial"
+    assert _visible_error_cm(result, cut, verts) < 1.85  # measured 1.45 (before: 2.17)
+
+
+def test_whole_bodies_are_not_partial_and_the_option_decides_when_given(bodies):
+    (verts, faces), _ = bodies
+    whole = Mesh(verts, faces)
+    assert boundary_ratio(verts, faces) == 0.0
+    assert is_partial(whole, MatchOptions()) == (False, 0.0)
+    assert is_partial(whole, MatchOptions(partial=True))[0]
+    view = single_view(verts, faces, view_direction(0))
+    partial, ratio = is_partial(Mesh(view.verts, view.faces), MatchOptions())
+    assert partial and ratio > 10 * PARTIAL_BOUNDARY
+    assert not is_partial(Mesh(view.verts, view.faces), MatchOptions(partial=False))[0]
+
+
+def test_boundary_ratio_of_a_square_by_hand():
+    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    assert boundary_ratio(verts, faces) == pytest.approx(4.0)  # perimeter 4 over sqrt(area 1)
+    assert boundary_ratio(verts, np.zeros((0, 3), dtype=np.int64)) == 0.0
