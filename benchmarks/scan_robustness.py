@@ -22,7 +22,7 @@ per row: the pairs that printed a warning ("degenerate" or "may be wrong" separa
 wrong" on maps under 5 cm), the share of distinct target positions the map reaches, and seconds a pair.
 
     .venv/bin/python benchmarks/scan_robustness.py [--pairs 10] [--seed 0] [--threads 1] [--rows "as it is,point cloud"]
-    .venv/bin/python benchmarks/scan_robustness.py --pairs 40 --rows "as it is,view,holes 10%"   # the scans' table
+    .venv/bin/python benchmarks/scan_robustness.py --pairs 40 --rows "as it is,view,holes 10%" [--whole]   # scans
 
 Needs ../shared/data/faust (research use only; read in place).
 """
@@ -97,6 +97,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rows", default=None, help="only the rows whose names start with one of these (commas)")
+    parser.add_argument("--whole", action="store_true", help="never the partial route (MatchOptions(partial=False))")
     args = parser.parse_args()
     starts = None if args.rows is None else tuple(name.strip() for name in args.rows.split(","))
     torch.set_num_threads(args.threads)
@@ -116,7 +117,7 @@ def main() -> None:
                 continue
             source = dense_source if dense_src else (src_v, src_f)
             clock = time.perf_counter()
-            result = matcher.match(source, target, MatchOptions(picture=False))
+            result = matcher.match(source, target, MatchOptions(picture=False, partial=False if args.whole else None))
             seconds = time.perf_counter() - clock
             target_verts = target if isinstance(target, np.ndarray) else target[0]
             row = _row(result, src_v, tgt_v, target_verts, source, kept, seconds)
@@ -131,7 +132,8 @@ def main() -> None:
             rows.setdefault(name, []).append(row)
             print(f"{i:03d} -> {j:03d} {name}: {row['error_cm']:.2f} cm, {len(result.report['warnings'])} warnings, "
                   f"{seconds:.1f} s", flush=True)
-    print(f"\nFAUST registrations, {len(pairs)} inter pairs (seed {args.seed}), default route, torch threads "
+    route = "the whole route on every target (--whole)" if args.whole else "default route"
+    print(f"\nFAUST registrations, {len(pairs)} inter pairs (seed {args.seed}), {route}, torch threads "
           f"{args.threads}\n")
     print("| target | mean error cm | median | x full | hidden marked | visible marked | pairs warned (any) | "
           "degenerate | may be wrong | right warned | reached by the map | by target_to_source | s / pair |\n"
