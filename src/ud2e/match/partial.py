@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ud2e.core.frame_estimator import FrameEstimate
 from ud2e.match.options import MatchOptions
 from ud2e.match.report import chamfer_np
 from ud2e.match.shape_cache import content_key
@@ -102,9 +103,8 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
     whole = replace(options, partial=False)
     missing = lacking(first.deformed, pair.src_mesh.faces, pair.tgt_mesh, HIDDEN_DISTANCE / pair.tgt_scale)
     proxy = Mesh(np.concatenate([target, first.deformed[missing]]), np.zeros((0, 3), dtype=np.int64))
-    key = content_key(proxy)
-    proxy_pair = replace(pair, tgt_mesh=proxy, keys=(pair.keys[0], key), warnings=[],
-                         estimates=(pair.estimates[0], matcher._input_estimate(proxy, key, "target", whole)))
+    proxy_pair = replace(pair, tgt_mesh=proxy, keys=(pair.keys[0], content_key(proxy)), warnings=[],
+                         estimates=_kept_frames(pair, first, proxy))
     second = matcher._match_inputs(proxy_pair, whole, timings)
     visible = second.correspondence < len(target)
     correspondence = second.correspondence.copy()
@@ -122,6 +122,17 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
     }
     t2s = second.target_to_source[:len(target)]
     return MatchResult(pair.src_mesh, pair.tgt_mesh, second.deformed, correspondence, report, t2s, visible)
+
+
+def _kept_frames(pair: PairInputs, first: MatchResult, proxy: Mesh) -> tuple:
+    """The frames the fit took, as sure estimates for the proxy's match: a proxy is a body only where the fit
+    put it, so its own estimate can be turned (a view from the back, completed, read as a front), and the
+    judge's other frames stay candidates as they are for any sure estimate. None where a frame was given."""
+    frame = first.report["frame"]
+    rotations = (np.asarray(frame["source_rotation"]), np.asarray(frame["target_rotation"]))
+    centres = (pair.src_mesh.verts.mean(axis=0), proxy.verts.mean(axis=0))
+    return tuple(None if estimate is None else FrameEstimate(rotation, centre, 1.0)
+                 for estimate, rotation, centre in zip(pair.estimates, rotations, centres))
 
 
 def _warnings(first: MatchResult, second: MatchResult, pair: PairInputs) -> list[str]:
