@@ -9,12 +9,20 @@ the target falls apart into pieces and the route keeps the network's map alone).
 
 1. fits the network's deformation of the whole source one-sidedly to the target (each target point pulls the
    nearest deformed source point; FIT_STEPS Adam steps on the node transforms with the ARAP term), so the parts
-   of the source that the target lacks follow their neighbours (`ud2e.match.refine`);
+   of the source that the target lacks follow their neighbours (`ud2e.match.refine`), once in every frame the
+   target is a candidate in (its estimate, the alternatives, the half-turn, the upside-down flip, the given
+   frame: the estimator, trained on whole bodies, is less sure of a part), keeping the fit with the lowest ARAP
+   residual (within FIT_TIE, the frame the estimator trusts most);
 2. completes the target with them: the deformed source vertices further than HIDDEN_DISTANCE from the target's
    surface, or facing away from it there, join the target's vertices in a proxy point cloud of a whole body;
-3. matches the source onto the proxy with the default route (candidates, the judge, ZoomOut on point-cloud
-   bases): a source vertex that lands on a target vertex is visible, one that lands on the completion has no
-   counterpart in the target (`MatchResult.visible` False, -1 in correspondence.txt).
+3. matches the source onto the proxy with the default route in the frames of the kept fit (candidates, the
+   judge, ZoomOut on point-cloud bases): a source vertex that lands on a target vertex is visible, one that
+   lands on the completion has no counterpart in the target (`MatchResult.visible` False, -1 in
+   correspondence.txt).
+
+A proxy meshed instead (the target's triangles, the source's among the added vertices and bridges between them)
+measured no better on 10 FAUST pairs (front view 6.51 against 6.35 cm, 45 degrees 10.08 against 10.51, holes 4.27
+against 4.51), so the proxy stays a point cloud.
 
 Shapes: source (V, 3), target (W, 3), completion (C, 3), proxy (W + C, 3).
 """
@@ -29,12 +37,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ud2e.core.frame_estimator import FrameEstimate
+from ud2e.match.frames import SAME_FRAME_DEGREES, FrameCandidate, frame_variants
 from ud2e.match.options import MatchOptions
 from ud2e.match.report import chamfer_np
 from ud2e.match.shape_cache import content_key
 from ud2e.match.tries import PairInputs
 from ud2e.mesh.closest import closest_points_on_mesh
+from ud2e.mesh.frame import up_axis_rotation
 from ud2e.mesh.io import Mesh
+from ud2e.mesh.principal_axes import rotation_angle
 
 if TYPE_CHECKING:
     from ud2e.match.matcher import Matcher, MatchResult
@@ -44,6 +55,7 @@ __all__ = ["FIT_STEPS", "HIDDEN_DISTANCE", "PARTIAL_BOUNDARY", "boundary_ratio",
 
 PARTIAL_BOUNDARY = 1.0  # boundary length / sqrt(area) above which a target is partial (see the module docstring)
 FIT_STEPS = 60  # Adam steps of the one-sided fit of the first step
+FIT_TIE = 1.05  # fits whose ARAP residuals lie within this factor of the lowest are told apart by the estimator
 HIDDEN_DISTANCE = 0.02  # metres: a deformed source vertex further than this from the target's surface is lacking
 # the checks of a whole body that a part of one fails by nature (an arm seen apart from the torso)
 _IN_PIECES = re.compile(r"connected components|a separate part of")
@@ -98,7 +110,9 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
 
     fit_options = replace(options, partial=True, spectral_k=0, adapt_steps=0,
                           refine_steps=max(options.refine_steps, FIT_STEPS))
-    first = matcher._match_inputs(pair, fit_options, timings)
+    frames = _target_frames(pair, options)
+    fits = [matcher._match_inputs(framed, fit_options, timings) for framed, _ in frames]
+    first = fits[_best_fit(fits, [confidence for _, confidence in frames])]
     target = pair.tgt_mesh.verts
     whole = replace(options, partial=False)
     missing = lacking(first.deformed, pair.src_mesh.faces, pair.tgt_mesh, HIDDEN_DISTANCE / pair.tgt_scale)
@@ -122,6 +136,31 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
     }
     t2s = second.target_to_source[:len(target)]
     return MatchResult(pair.src_mesh, pair.tgt_mesh, second.deformed, correspondence, report, t2s, visible)
+
+
+def _target_frames(pair: PairInputs, options: MatchOptions) -> list[tuple[PairInputs, float]]:
+    """The pair once per frame the target is fitted in, with the estimator's confidence in that frame (0 for
+    one it did not name): its frame variants (`ud2e.match.frames.frame_variants`: the estimate, its
+    alternatives, its half-turn and upside-down flip) and the given frame, each passed as a sure estimate; the
+    pair as it is where the target's frame is given."""
+    estimate = pair.estimates[1]
+    if estimate is None:
+        return [(pair, 1.0)]
+    given = up_axis_rotation(options.target_up)
+    variants = frame_variants(estimate, given, up_given=options.frame_mode("target") == "estimate-turn")
+    if all(rotation_angle(given, v.rotation) >= SAME_FRAME_DEGREES for v in variants):
+        variants.append(FrameCandidate("given", given, None))
+    return [(replace(pair, estimates=(pair.estimates[0], FrameEstimate(v.rotation, estimate.center, 1.0))),
+             v.confidence or 0.0) for v in variants]
+
+
+def _best_fit(fits: list[MatchResult], confidences: list[float]) -> int:
+    """The fit to keep: among those whose ARAP residual after the fit is within FIT_TIE of the lowest (a wrong
+    frame mostly needs a larger deformation: upside down about twice the right one's), the frame the estimator
+    trusts most. Not the one-sided Chamfer: an upside-down fit can cover a view best, its arms on the legs."""
+    residuals = np.array([fit.report["stages"]["source->target"]["refine"]["arap_after"] for fit in fits])
+    close = np.flatnonzero(residuals <= FIT_TIE * residuals.min())
+    return int(close[np.lexsort((residuals[close], -np.asarray(confidences)[close]))[0]])
 
 
 def _kept_frames(pair: PairInputs, first: MatchResult, proxy: Mesh) -> tuple:
@@ -153,3 +192,4 @@ def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     for corner in range(3):
         np.add.at(out, faces[:, corner], normals)
     return out
+
