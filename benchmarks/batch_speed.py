@@ -15,7 +15,9 @@ another checkout's `src` first on the import path (e.g. a `git worktree` of an e
 `--repeats` times each, and prints the mean seconds a pair of each and their ratio.
 
 Default pairs: `--count` seeded inter-subject pairs of FAUST registrations from ../shared/data (written to a
-temporary pairs file); without them, the bundled demo pair repeated.
+temporary pairs file); without them, the bundled demo pair repeated. `--among N --data faust_r` instead draws
+`--count` seeded ordered pairs of distinct shapes among N seeded FAUST_r shapes, so that every shape is in
+several pairs (what a batch's shape cache is for).
 """
 
 from __future__ import annotations
@@ -44,6 +46,17 @@ def default_pairs(count: int, seed: int = 0) -> list[tuple[Path, Path]]:
         if a // 10 != b // 10:
             pairs.append((FAUST / f"tr_reg_{a:03d}.ply", FAUST / f"tr_reg_{b:03d}.ply"))
     return pairs
+
+
+def pairs_among(data: str, shapes: int, count: int, seed: int = 0) -> list[tuple[Path, Path]]:
+    """`count` seeded ordered pairs of distinct shapes among `shapes` seeded shapes of FAUST or FAUST_r."""
+    folder, name = ((FAUST, "tr_reg_{:03d}.ply") if data == "faust" else
+                    (ROOT.parent / "shared" / "data" / "faust_r" / "train", "tr_reg_{:03d}.off"))
+    rng = np.random.default_rng(seed)
+    chosen = sorted(int(i) for i in rng.choice(80, size=shapes, replace=False))
+    every = [(a, b) for a in chosen for b in chosen if a != b]
+    picked = rng.choice(len(every), size=min(count, len(every)), replace=False)
+    return [(folder / name.format(every[k][0]), folder / name.format(every[k][1])) for k in sorted(picked)]
 
 
 def run(pairs_file: Path, out: Path, workers: int, threads: int, src: Path | None = None) -> float:
@@ -75,6 +88,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=Path, default=None, help="a pairs file (default: seeded FAUST pairs)")
     parser.add_argument("--count", type=int, default=10)
+    parser.add_argument("--among", type=int, default=None, metavar="N", help="pairs among N seeded shapes")
+    parser.add_argument("--data", choices=("faust", "faust_r"), default="faust", help="with --among")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--compare", type=Path, default=None, help="another checkout's src folder to time against")
@@ -85,7 +100,9 @@ def main() -> None:
         pairs_file = args.pairs
         if pairs_file is None:
             pairs_file = tmp / "pairs.txt"
-            pairs_file.write_text("".join(f"{a} {b}\n" for a, b in default_pairs(args.count)))
+            pairs = (default_pairs(args.count) if args.among is None else
+                     pairs_among(args.data, args.among, args.count))
+            pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
         count = sum(1 for line in pairs_file.read_text().splitlines() if line.strip() and not line.startswith("#"))
         if args.compare is not None:
             compare(pairs_file, count, tmp, args.compare, args.workers, args.threads, args.repeats)
