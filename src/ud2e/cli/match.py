@@ -118,7 +118,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                             "source vertices without a counterpart (-1 in correspondence.txt); default: detected "
                             "from the target's boundary (ud2e.match.partial)")
     whole.add_argument("--whole", dest="partial", action="store_const", const=False,
-                       help="the target is a whole body, whatever its boundary: never the partial route")
+                       help="the target is a whole body, whatever its boundary: never the partial route "
+                            "(default: detected)")
     p.add_argument("--seed", type=int, default=0, help="seed of the randomized mesh hierarchies")
     p.add_argument("--no-picture", action="store_true", help="do not render match.png")
     add_threads_argument(p)
