@@ -1,7 +1,7 @@
-"""Partial targets (`ud2e.match.partial`) with the bundled models: a small body matched onto one view and onto a
-holed copy of another pose of it, each error asserted on the visible part. Measured (the partial route against
-the code before it): one view 2.47 against 6.14 cm (then warned "may be wrong"), holes 1.45 against 2.17 cm;
-onto the whole target the same vertices score 0.78 and 0.70."""
+"""Partial targets (`ud2e.match.partial`) with the bundled models: a small body matched onto one view of another
+pose of it (the partial route) and onto a holed copy (the default route), each error asserted on the visible
+part. Measured: one view 2.47 cm against 6.14 with the code before the partial route (then warned "may be
+wrong"); holes 2.17 cm; onto the whole target the same vertices score 0.78 and 0.70."""
 
 import numpy as np
 import pytest
@@ -41,17 +41,20 @@ def test_one_view_of_a_small_body(matcher, bodies):
     assert result.report["partial"]["route"] == "partial" and result.report["partial"]["detected"]
     assert _visible_error_cm(result, cut, verts) < 3.2  # measured 2.47 (before: 6.14)
     assert not any(w.startswith(DOUBT) for w in result.report["warnings"])
+    assert sum(w.startswith("the target is partial") for w in result.report["warnings"]) == 1
     seen = np.isin(np.arange(len(verts)), cut.kept)
     assert (~result.visible[~seen]).mean() > 0.5  # hidden source vertices are marked (measured 0.66)
     assert result.correspondence.min() >= 0 and result.target_to_source.shape == (len(cut.verts),)
 
 
-def test_a_holed_copy_of_a_small_body(matcher, bodies):
+def test_a_holed_copy_of_a_small_body_takes_the_whole_route(matcher, bodies):
+    """Holes leave a boundary well below a view's (PARTIAL_BOUNDARY): the default route matches them as well."""
     source, (verts, faces) = bodies
     cut = cut_holes(verts, faces, share=0.1, patches=8, seed=0)
     result = matcher.match(source, (cut.verts, cut.faces), MatchOptions(picture=False))
-    assert result.report["partial"]["route"] == "partial"
-    assert _visible_error_cm(result, cut, verts) < 1.85  # measured 1.45 (before: 2.17)
+    assert result.report["partial"]["route"] == "whole" and result.visible is None
+    assert 1.0 < result.report["partial"]["boundary_ratio"] < PARTIAL_BOUNDARY
+    assert _visible_error_cm(result, cut, verts) < 2.7  # measured 2.17
 
 
 def test_whole_bodies_are_not_partial_and_the_option_decides_when_given(bodies):
@@ -62,7 +65,7 @@ def test_whole_bodies_are_not_partial_and_the_option_decides_when_given(bodies):
     assert is_partial(whole, MatchOptions(partial=True))[0]
     view = single_view(verts, faces, view_direction(0))
     partial, ratio = is_partial(Mesh(view.verts, view.faces), MatchOptions())
-    assert partial and ratio > 10 * PARTIAL_BOUNDARY
+    assert partial and ratio > PARTIAL_BOUNDARY
     assert not is_partial(Mesh(view.verts, view.faces), MatchOptions(partial=False))[0]
 
 

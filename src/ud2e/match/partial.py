@@ -3,9 +3,10 @@
 A partial target is told from a whole one by its boundary (`boundary_ratio`: the length of its boundary edges
 over the square root of its area, 0 on a closed surface). Measured on FAUST bodies: 0 on every registration,
 FAUST_r remesh, QEM simplification and synthetic body; 16-21 for one view (`ud2e.mesh.scan_cuts.single_view`);
-4.3 with 10% of the area removed in 8 holes; 0.34-0.5 for one hole of 0.5-1% of it. The Laplace-Beltrami bases of
-a part are not those of the whole, so the default route's ZoomOut cannot be right between them (on a single view
-the target falls apart into pieces and the route keeps the network's map alone). The partial route instead:
+4.3 with 10% of the area removed in 8 holes; 0.34-0.5 for one hole of 0.5-1% of it. Above PARTIAL_BOUNDARY (a
+view, not a holed scan: holes are matched as well by the default route) the Laplace-Beltrami bases of the part
+are not those of the whole, so the default route's ZoomOut cannot be right between them (a single view falls
+apart into pieces and the route keeps the network's map alone). The partial route instead:
 
 1. fits the network's deformation of the whole source one-sidedly to the target (each target point pulls the
    nearest deformed source point; FIT_STEPS Adam steps on the node transforms with the ARAP term), so the parts
@@ -53,7 +54,12 @@ if TYPE_CHECKING:
 __all__ = ["FIT_STEPS", "HIDDEN_DISTANCE", "PARTIAL_BOUNDARY", "boundary_ratio", "is_partial", "lacking",
            "match_partial"]
 
-PARTIAL_BOUNDARY = 1.0  # boundary length / sqrt(area) above which a target is partial (see the module docstring)
+# Boundary length / sqrt(area) above which a target takes the partial route. Between a whole body (0) and one
+# view (16-21) lie holed scans (10% of the area in 8 holes: 4.3), which the default route matches as well: on 40
+# FAUST pairs (`benchmarks/scan_robustness.py --pairs 40`, with and without --whole) holes + 3 mm noise gave 6.26 cm
+# on the whole route against 6.46 on the partial one (the partial better on 16 pairs), while single views gave
+# 9.4-12.5 cm on the partial route against 12.5-19.2 on the whole one (the partial better on 30-34 of 40).
+PARTIAL_BOUNDARY = 8.0
 FIT_STEPS = 60  # Adam steps of the one-sided fit of the first step
 FIT_TIE = 1.05  # fits whose ARAP residuals lie within this factor of the lowest are told apart by the estimator
 HIDDEN_DISTANCE = 0.02  # metres: a deformed source vertex further than this from the target's surface is lacking
@@ -124,7 +130,11 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
     correspondence = second.correspondence.copy()
     if (~visible).any():  # a target vertex all the same (the nearest to the deformed vertex): the API stays complete
         correspondence[~visible] = cKDTree(target).query(second.deformed[~visible])[1]
-    report = dict(second.report, target=pair.names[1], warnings=_warnings(first, second, pair))
+    note = (f"the target is partial (its boundary is {ratio:.3g} times the square root of its area): only the "
+            f"part it holds is matched, {int((~visible).sum())} of {len(visible)} source vertices have no "
+            "counterpart (-1 in correspondence.txt); expect errors several times those onto a whole body "
+            "(--whole matches it as a whole body)")
+    report = dict(second.report, target=pair.names[1], warnings=[note, *_warnings(first, second, pair)])
     report["vertices"] = dict(second.report["vertices"], target=len(target))
     report["target_is_point_cloud"] = pair.tgt_mesh.is_point_cloud
     report["chamfer"] = dict(first.report["chamfer"], after=chamfer_np(second.deformed, target),
