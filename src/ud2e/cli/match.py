@@ -116,7 +116,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     whole.add_argument("--partial", dest="partial", action="store_const", const=True, default=None,
                        help="the target is part of a body (one view, holes): the partial route, which marks the "
                             "source vertices without a counterpart (-1 in correspondence.txt); default: detected "
-                            "from the target's boundary (ud2e.match.partial)")
+                            "from the target's boundary, a single view's (holed scans take the default route; "
+                            "ud2e.match.partial)")
     whole.add_argument("--whole", dest="partial", action="store_const", const=False,
                        help="the target is a whole body, whatever its boundary: never the partial route "
                             "(default: detected)")

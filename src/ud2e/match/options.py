@@ -29,8 +29,9 @@ class MatchOptions:
         refine_steps: Adam steps on the node transforms (0: off).
         refine_lr: their learning rate.
         arap_weight: ARAP weight of the refinement; None takes the checkpoint's `LossWeights.arap`.
-        partial: the target holds only part of a body (one view, holes): None (the default) detects it from
-            the target's boundary, True forces the partial route, False rules it out (`ud2e.match.partial`).
+        partial: the target holds only part of a body: None (the default) detects a single view by the
+            target's boundary (holed scans take the default route), True forces the partial route, False rules
+            it out (`ud2e.match.partial`).
             The partial route's fit, and with True the --latent-steps and --refine stages, use a one-sided
             Chamfer from the target.
         seed: seeds the randomized Graclus of every hierarchy.
