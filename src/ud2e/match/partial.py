@@ -45,8 +45,10 @@ from ud2e.match.shape_cache import content_key
 from ud2e.match.tries import PairInputs
 from ud2e.mesh.closest import closest_points_on_mesh
 from ud2e.mesh.frame import up_axis_rotation
+from ud2e.mesh.geodesic import mesh_area
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.principal_axes import rotation_angle
+from ud2e.mesh.scan_cuts import area_weighted_normals
 
 if TYPE_CHECKING:
     from ud2e.match.matcher import Matcher, MatchResult
@@ -75,9 +77,7 @@ def boundary_ratio(verts: np.ndarray, faces: np.ndarray) -> float:
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     unique, counts = np.unique(edges, axis=0, return_counts=True)
     boundary = unique[counts == 1]
-    triangles = verts[faces]
-    area = 0.5 * np.linalg.norm(np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0]),
-                                axis=1).sum()
+    area = mesh_area(verts, faces)
     if area <= 0.0:
         return 0.0
     return float(np.linalg.norm(verts[boundary[:, 0]] - verts[boundary[:, 1]], axis=1).sum() / np.sqrt(area))
@@ -106,7 +106,7 @@ def lacking(deformed: np.ndarray, source_faces: np.ndarray, target: Mesh, distan
     triangles = target.verts[target.faces]
     face_normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
     return (np.linalg.norm(deformed - nearest, axis=1) > distance) | (
-        np.einsum("pd,pd->p", _vertex_normals(deformed, source_faces), face_normals[face]) < 0.0)
+        np.einsum("pd,pd->p", area_weighted_normals(deformed, source_faces), face_normals[face]) < 0.0)
 
 
 def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, timings: dict,
@@ -191,15 +191,5 @@ def _warnings(first: MatchResult, second: MatchResult, pair: PairInputs) -> list
         if line not in seen and not (line.startswith("target") and _IN_PIECES.search(line)):  # expected of a part
             seen.add(line)
             out.append(line)
-    return out
-
-
-def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) area-weighted vertex normals (not normalized: only their directions are compared)."""
-    triangles = verts[faces]
-    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
-    out = np.zeros_like(verts)
-    for corner in range(3):
-        np.add.at(out, faces[:, corner], normals)
     return out
 

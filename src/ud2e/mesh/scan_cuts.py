@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 from jaxtyping import Float, Int
 
-__all__ = ["Cut", "cut_holes", "single_view", "view_direction"]
+__all__ = ["Cut", "area_weighted_normals", "cut_holes", "single_view", "view_direction"]
 
 PIXELS_ACROSS = 400  # depth-buffer pixels along the mesh's bounding-box diagonal (about 5 mm on a body)
 SAMPLES_PER_PIXEL = 4  # points drawn by area per pixel of the mesh's area, to cover every seen pixel
@@ -84,9 +84,7 @@ def single_view(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], 
     np.maximum.at(nearest, flat, depth)
     # a corner's own surface slopes across its pixel: the steeper (the nearer grazing), the further behind the
     # pixel's nearest point it may lie and still be seen
-    vertex_normals = np.zeros_like(verts)
-    for corner in range(3):
-        np.add.at(vertex_normals, faces[:, corner], normals)
+    vertex_normals = area_weighted_normals(verts, faces)
     cosine = np.abs(vertex_normals @ view) / np.maximum(np.linalg.norm(vertex_normals, axis=1), 1e-300)
     slope = np.minimum(np.sqrt(np.maximum(1.0 - cosine ** 2, 0.0)) / np.maximum(cosine, 1e-12), MAX_SLOPE)
     tolerance = (DEPTH_TOLERANCE + np.sqrt(2.0) * slope) * pixel
@@ -120,6 +118,17 @@ def cut_holes(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], *,
         taken = np.cumsum(areas[order]) <= share / patches * areas.sum()
         removed[order[:max(int(taken.sum()), 1)]] = True
     return _keep_faces(verts, faces, ~removed)
+
+
+def area_weighted_normals(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"]) -> np.ndarray:
+    """(V, 3) each vertex's sum of its triangles' normals scaled by twice their areas (not normalized: for the
+    directions, or cosines after dividing by the length); zero for a vertex no triangle holds."""
+    triangles = verts[faces]
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    out = np.zeros_like(verts, dtype=np.float64)
+    for corner in range(3):
+        np.add.at(out, faces[:, corner], normals)
+    return out
 
 
 def _area_samples(triangles: np.ndarray, areas: np.ndarray, pixel: float, seed: int) -> np.ndarray:
