@@ -1,7 +1,8 @@
 """Partial targets (`ud2e.match.partial`) with the bundled models: a small body matched onto one view of another
 pose of it (the partial route) and onto a holed copy (the default route), each error asserted on the visible
 part. Measured: one view 2.47 cm against 6.14 with the code before the partial route (then warned "may be
-wrong"); holes 2.17 cm; onto the whole target the same vertices score 0.78 and 0.70."""
+wrong"); holes 1.24 cm (2.17 before the bases and the frame saw the holes closed); onto the whole target the
+same vertices score 0.78 and 0.70."""
 
 import numpy as np
 import pytest
@@ -9,6 +10,7 @@ import pytest
 from ud2e.data.posed import one_person_poses
 from ud2e.match import Matcher, MatchOptions
 from ud2e.match.partial import PARTIAL_BOUNDARY, boundary_ratio, is_partial
+from ud2e.mesh.checks import component_labels
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.scan_cuts import cut_holes, single_view, view_direction
 
@@ -47,14 +49,18 @@ def test_one_view_of_a_small_body(matcher, bodies):
     assert result.correspondence.min() >= 0 and result.target_to_source.shape == (len(cut.verts),)
 
 
-def test_a_holed_copy_of_a_small_body_takes_the_whole_route(matcher, bodies):
-    """Holes leave a boundary well below a view's (PARTIAL_BOUNDARY): the default route matches them as well."""
+@pytest.mark.parametrize(("seed", "pieces", "most"), [(0, 1, 1.6), (6, 3, 2.7)])
+def test_a_holed_copy_of_a_small_body_takes_the_whole_route(matcher, bodies, seed, pieces, most):
+    """Holes leave a boundary well below a view's (PARTIAL_BOUNDARY): the default route matches them, on bases
+    of the target closed (`ud2e.mesh.hole_filling`). Measured: seed 0 1.24 cm (before hole filling 2.17), seed 6,
+    whose holes cut off a piece of 191 vertices, 2.10 (before 3.95)."""
     source, (verts, faces) = bodies
-    cut = cut_holes(verts, faces, share=0.1, patches=8, seed=0)
+    cut = cut_holes(verts, faces, share=0.1, patches=8, seed=seed)
+    assert len(np.unique(component_labels(cut.faces, len(cut.verts))[0])) == pieces
     result = matcher.match(source, (cut.verts, cut.faces), MatchOptions(picture=False))
     assert result.report["partial"]["route"] == "whole" and result.visible is None
     assert 1.0 < result.report["partial"]["boundary_ratio"] < PARTIAL_BOUNDARY
-    assert _visible_error_cm(result, cut, verts) < 2.7  # measured 2.17
+    assert _visible_error_cm(result, cut, verts) < most
 
 
 def test_whole_bodies_are_not_partial_and_the_option_decides_when_given(bodies):

@@ -3,7 +3,8 @@
 Both are intrinsic (the same in any rotation of the shape) and depend on no other shape, so a match computes
 them once per input and every try, candidate and screen of the pair reuses them (`ud2e.match.candidates`).
 The eigenfunctions are those of the shape's decimation (`PreparedShape.decimation`), read at full resolution
-by barycentric blending (`ud2e.mesh.spectral.interpolated_basis`: the same values); the samples are
+by barycentric blending (`ud2e.mesh.spectral.interpolated_basis`: the same values); a decimation with holes
+takes those of its closed copy (`ud2e.mesh.hole_filling`: holes capped, pieces cut apart bridged); the samples are
 farthest-point samples of the decimation, whose first n are the n-sample set (greedy farthest-point sampling
 from a fixed start), moved to their nearest full-resolution vertices for the full route.
 
@@ -19,6 +20,7 @@ from scipy.spatial import cKDTree
 
 from ud2e.core.inference import PreparedShape
 from ud2e.mesh.checks import largest_component_share
+from ud2e.mesh.hole_filling import fill_holes
 from ud2e.mesh.map_orientation import SourceReading, source_reading, target_normals
 from ud2e.mesh.sampling import farthest_point_samples
 from ud2e.mesh.spectral import interpolate_functions, laplace_beltrami_basis
@@ -79,14 +81,20 @@ def shape_spectrum(shape: PreparedShape, k: int, count: int, *, point_cloud: boo
     if share < SPECTRAL_CONNECTED:
         raise ValueError(f"spectral refinement failed: the {role} is not one connected surface (its largest "
                          f"piece holds {100 * share:.1f}% of the decimated vertices)")
+    # A decimation with holes takes the eigenfunctions of its closed copy, whose added vertices come last: on 40
+    # FAUST pairs with 10% of the target's area removed in 8 holes (+ 3 mm noise) the route's error went from
+    # 6.26 to 3.08 cm (with the frame estimated on the closed copy too, `Matcher._estimate_frame`).
+    basis_verts, basis_faces = (dec.verts, faces)
+    if len(faces):
+        basis_verts, basis_faces = fill_holes(dec.verts, faces)[:2]
     k = int(min(k, len(dec.verts) - 1, len(shape.verts) - 1))
     if k < 2:
         raise ValueError(f"spectral refinement failed: the {role} has too few vertices ({len(dec.verts)})")
     try:
-        basis = laplace_beltrami_basis(dec.verts, faces, k)
+        basis = laplace_beltrami_basis(basis_verts, basis_faces, k)
     except (ValueError, RuntimeError) as err:  # eigsh on a degenerate shape
         raise ValueError(f"spectral refinement failed: {str(err).splitlines()[0]}") from None
-    coarse = basis.evecs.astype(np.float64)
+    coarse = basis.evecs[:len(dec.verts)].astype(np.float64)  # the filled holes' vertices come last
     full = None
     if len(shape.verts) <= SPECTRAL_FULL_RESOLUTION:
         full = interpolate_functions(shape.verts, dec.verts, faces, coarse)

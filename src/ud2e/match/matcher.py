@@ -59,7 +59,7 @@ from ud2e.match.options import MatchOptions
 from ud2e.match.report import build_report, result_in_target_frame
 from ud2e.match.shape_cache import ShapeCache, content_key
 from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
-from ud2e.match.partial import is_partial, match_partial
+from ud2e.match.partial import PARTIAL_BOUNDARY, boundary_ratio, is_partial, match_partial
 from ud2e.match.tries import MAPS_APART, FramedShapes, PairInputs, Tried, Try, maps_apart, size_warnings
 from ud2e.mesh.checks import orientation_warnings
 from ud2e.mesh.closest import closest_points_on_mesh
@@ -67,6 +67,7 @@ from ud2e.mesh.sampling import farthest_point_subsample
 from ud2e.mesh.surface_points import SurfacePoints, closest_points_near_vertices
 from ud2e.mesh.decimate import Decimation
 from ud2e.mesh.frame import input_scale, up_axis_rotation, yaw_rotation
+from ud2e.mesh.hole_filling import fill_holes
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.map_orientation import orientation_score
 from ud2e.mesh.principal_axes import rotation_angle
@@ -304,12 +305,21 @@ class Matcher:
         return self._templates[key]
 
     def _estimate_frame(self, mesh: Mesh, up: np.ndarray | None = None):
-        """The bundled frame estimator's `FrameEstimate` of an input (loaded on first use)."""
+        """The bundled frame estimator's `FrameEstimate` of an input (loaded on first use); a mesh with holes,
+        but not a part of a body (`ud2e.match.partial.PARTIAL_BOUNDARY`), is seen closed (`ud2e.mesh.
+        hole_filling`): the estimator, trained on whole bodies, keeps only the largest piece of a scan whose
+        holes cut a limb off, and holes on the chest or face can turn it. On 40 FAUST pairs with 10% of the
+        target's area removed in 8 holes (+ 3 mm noise; benchmarks/scan_robustness.py's cut) one holed target
+        was estimated facing backwards (confidence 0.96, then matched front to back, 48 cm) and none of them
+        closed."""
         if self._frame_estimator is None:
             from ud2e.core.frame_estimator import bundled_frame_estimator
 
             self._frame_estimator = bundled_frame_estimator()
-        return self._frame_estimator.estimate(mesh.verts, mesh.faces, up=up)
+        verts, faces = mesh.verts, mesh.faces
+        if len(faces) and 0.0 < boundary_ratio(verts, faces) <= PARTIAL_BOUNDARY:
+            verts, faces = fill_holes(verts, faces)[:2]
+        return self._frame_estimator.estimate(verts, faces, up=up)
 
     def _given_frame_checks(self, meshes: tuple[Mesh, Mesh], best: Try, scales: tuple[float, float],
                             names: tuple[str, str], options: MatchOptions,

@@ -60,7 +60,8 @@ __all__ = ["FIT_STEPS", "HIDDEN_DISTANCE", "PARTIAL_BOUNDARY", "boundary_ratio",
 # view (16-21) lie holed scans (10% of the area in 8 holes: 4.3), which the default route matches as well: on 40
 # FAUST pairs (`benchmarks/scan_robustness.py --pairs 40`, with and without --whole) holes + 3 mm noise gave 6.26 cm
 # on the whole route against 6.46 on the partial one (the partial better on 16 pairs), while single views gave
-# 9.4-12.5 cm on the partial route against 12.5-19.2 on the whole one (the partial better on 30-34 of 40).
+# 9.4-12.5 cm on the partial route against 12.5-19.2 on the whole one (the partial better on 30-34 of 40). With
+# the bases and frame of a closed copy (`ud2e.mesh.hole_filling`) the holes score 3.08 on the default route.
 PARTIAL_BOUNDARY = 8.0
 FIT_STEPS = 60  # Adam steps of the one-sided fit of the first step
 FIT_TIE = 1.05  # fits whose ARAP residuals lie within this factor of the lowest are told apart by the estimator
