@@ -45,7 +45,9 @@ def test_one_view_of_a_small_body(matcher, bodies):
     assert not any(w.startswith(DOUBT) for w in result.report["warnings"])
     assert sum(w.startswith("the target is partial") for w in result.report["warnings"]) == 1
     seen = np.isin(np.arange(len(verts)), cut.kept)
-    assert (~result.visible[~seen]).mean() > 0.5  # hidden source vertices are marked (measured 0.66)
+    # marked without a counterpart: what the target's camera would not see of the deformed source (measured 0.83
+    # of the hidden vertices and 0.08 of the visible ones; by where the map landed, before: 0.66 and 0.24)
+    assert (~result.visible[~seen]).mean() > 0.75 and (~result.visible[seen]).mean() < 0.15
     assert result.correspondence.min() >= 0 and result.target_to_source.shape == (len(cut.verts),)
 
 

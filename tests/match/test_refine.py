@@ -11,7 +11,7 @@ from ud2e.config import GeometryConfig, ModelConfig
 from ud2e.core.prepare import prepare_batch
 from ud2e.deform.embedded import apply_embedded_deformation, identity_transforms
 from ud2e.losses.arap import arap_loss
-from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms
+from ud2e.match.refine import alignment_chamfer, optimize_target_latent, refine_node_transforms, vertex_normals
 from ud2e.nn.model import UD2ENet
 
 GEOMETRY = GeometryConfig(decimate_to=300)
@@ -111,6 +111,36 @@ def test_refine_partial_is_one_sided():
     )
     assert result.chamfer_before == pytest.approx(0.0, abs=1e-10)
     assert float(alignment_chamfer(src.verts, half)) > 1e-3  # the symmetric term would not be 0
+
+
+def test_refine_oriented_pulls_the_side_that_faces_the_target():
+    """A view of a capsule's front (normals +Y) set where its back lies (0.5 behind): the oriented one-sided term
+    moves the capsule's front towards it; the plain one pulls the nearer back, which faces away, onto it instead
+    (the mean distance from the view to the nearest deformed front vertex after 100 steps: 0.13 against 0.32;
+    view points whose CANDIDATES nearest vertices all face away fall back to the plain pull)."""
+    mesh = trimesh.creation.capsule(height=1.2, radius=0.25, count=[6, 6])  # coarse: the front is among the
+    verts, faces = np.asarray(mesh.vertices) - np.asarray(mesh.vertices).mean(axis=0), np.asarray(mesh.faces)
+    src = _prepared(verts, faces)  # view's CANDIDATES nearest source vertices
+    normals = vertex_normals(src.verts, torch.as_tensor(faces))
+    front = src.verts[:, 1] > 0.05
+    target = src.verts[front] - torch.tensor([0.0, 0.5, 0.0])
+    init = identity_transforms(src.nodes.shape[0])
+    moved = {}
+    for name, oriented in (("oriented", (torch.as_tensor(faces), normals[front])), ("plain", None)):
+        result = refine_node_transforms(src.verts, src.nodes, src.anchors, src.graph_edge_index, init, target,
+                                        steps=100, lr=0.01, partial=True, oriented=oriented)
+        deformed = apply_embedded_deformation(src.verts, src.nodes, result.transforms.rot, result.transforms.trans,
+                                              src.anchors)
+        moved[name] = float(torch.cdist(target, deformed[front]).min(dim=1).values.mean())  # onto the front?
+    assert moved["oriented"] < 0.16 and moved["plain"] > 0.25, moved  # measured 0.126 and 0.321
+
+
+def test_vertex_normals_of_a_sphere_point_outwards():
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    verts = torch.as_tensor(np.asarray(sphere.vertices))
+    normals = vertex_normals(verts, torch.as_tensor(np.asarray(sphere.faces)))
+    cosines = (normals * verts / verts.norm(dim=1, keepdim=True)).sum(dim=1)
+    assert float(cosines.min()) > 0.999 and torch.allclose(normals.norm(dim=1), torch.ones(len(verts), dtype=verts.dtype))
 
 
 def test_refine_rejects_bad_input(capsule_pair):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from ud2e.mesh.scan_cuts import cut_holes, single_view, view_direction
+from ud2e.mesh.scan_cuts import camera_direction, cut_holes, single_view, view_direction
 
 
 def _sphere():
@@ -80,3 +80,25 @@ def test_bad_inputs_say_what_arrived():
         cut_holes(verts, faces, share=1.5)
     with pytest.raises(ValueError, match="patches"):
         cut_holes(verts, faces, patches=0)
+
+
+def test_camera_direction_of_a_hemisphere_a_patch_and_a_closed_sphere():
+    """Known answers: the normals of a hemisphere sum to pi r^2 along its axis over an area of 2 pi r^2 (0.5);
+    a flat patch's to its area (1); a closed surface's to 0."""
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    axis = np.array([0.6, 0.0, 0.8])
+    front = faces[verts[faces].mean(axis=1) @ axis > 0]
+    direction, strength = camera_direction(verts, front)
+    np.testing.assert_allclose(direction, axis, atol=0.01)
+    assert abs(strength - 0.5) < 0.01
+    assert camera_direction(verts, faces)[1] < 1e-6
+    square = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    direction, strength = camera_direction(square, np.array([[0, 1, 2], [0, 2, 3]]))
+    np.testing.assert_allclose(direction, [0.0, 0.0, 1.0])
+    assert strength == pytest.approx(1.0)
+    view = single_view(verts, faces, axis)
+    direction, strength = camera_direction(view.verts, view.faces)
+    # the view keeps the triangles facing the camera by more than GRAZING (0.1): a cap to cos 0.1, whose normals
+    # sum to pi r^2 (1 - 0.1^2) over 2 pi r^2 (1 - 0.1): 0.55
+    assert np.degrees(np.arccos(direction @ axis)) < 2.0 and abs(strength - 0.55) < 0.01

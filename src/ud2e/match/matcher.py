@@ -71,6 +71,7 @@ from ud2e.mesh.hole_filling import fill_holes
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.map_orientation import orientation_score
 from ud2e.mesh.principal_axes import rotation_angle
+from ud2e.mesh.scan_cuts import area_weighted_normals
 from ud2e.nn.model import UD2ENet
 
 __all__ = ["MatchResult", "Matcher", "default_checkpoint"]
@@ -261,6 +262,7 @@ class Matcher:
             refined = refine_node_transforms(
                 src.verts, src.nodes, src.anchors, src.graph_edge_index, transforms, tgt.verts,
                 steps=options.refine_steps, lr=options.refine_lr, arap_weight=weight, partial=options.one_sided,
+                oriented=_orientation(moving, fixed, src.verts) if options.one_sided else None,
             )
             transforms = refined.transforms
             stages["refine"] = {"chamfer_before": refined.chamfer_before, "chamfer_after": refined.chamfer_after,
@@ -749,6 +751,20 @@ class Matcher:
         timings["fit"] += route.seconds["fit"]
         return Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, {"source->target": stages},
                     {"source->target": pair.tgt_scale}, route, warnings, {})
+
+
+def _orientation(moving: PreparedShape, fixed: PreparedShape, like: torch.Tensor
+                 ) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The one-sided fit's orientation (`refine_node_transforms`'s `oriented`): the decimated source's faces
+    and the decimated target's unit vertex normals (on the device and in the dtype of `like`); None for a
+    point-cloud target (no normals to go by)."""
+    faces = np.asarray(fixed.decimation.faces)
+    if len(faces) == 0:
+        return None
+    normals = area_weighted_normals(np.asarray(fixed.decimation.verts, dtype=np.float64), faces)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    return (torch.as_tensor(np.asarray(moving.decimation.faces), dtype=torch.int64, device=like.device),
+            torch.as_tensor(normals, dtype=like.dtype, device=like.device))
 
 
 TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (measured: see README "--turns")

@@ -9,16 +9,19 @@ are not those of the whole, so the default route's ZoomOut cannot be right betwe
 apart into pieces and the route keeps the network's map alone). The partial route instead:
 
 1. fits the network's deformation of the whole source one-sidedly to the target (each target point pulls the
-   nearest deformed source point; FIT_STEPS Adam steps on the node transforms with the ARAP term), so the parts
-   of the source that the target lacks follow their neighbours (`ud2e.match.refine`), once in every frame the
-   target is a candidate in (its estimate, the alternatives, the half-turn, the upside-down flip, the given
-   frame: the estimator, trained on whole bodies, is less sure of a part), keeping the fit with the lowest ARAP
-   residual (within FIT_TIE, the frame the estimator trusts most);
+   nearest deformed source point that faces its way, `ud2e.losses.oriented_chamfer`; FIT_STEPS Adam steps on
+   the node transforms with the ARAP term), so the parts of the source that the target lacks follow their
+   neighbours (`ud2e.match.refine`), once in every frame the target is a candidate in (its estimate, the
+   alternatives, the half-turn, the upside-down flip, the given frame: the estimator, trained on whole bodies,
+   is less sure of a part), keeping the fit with the lowest ARAP residual (within FIT_TIE, the frame the
+   estimator trusts most);
 2. completes the target with them: the deformed source vertices further than HIDDEN_DISTANCE from the target's
    surface, or facing away from it there, join the target's vertices in a proxy point cloud of a whole body;
 3. matches the source onto the proxy with the default route in the frames of the kept fit (candidates, the
-   judge, ZoomOut on point-cloud bases): a source vertex that lands on a target vertex is visible, one that
-   lands on the completion has no counterpart in the target (`MatchResult.visible` False, -1 in
+   judge, ZoomOut on point-cloud bases); a source vertex mapped onto the completion takes the target vertex
+   nearest its deformed position. A source vertex has a counterpart in the target when the camera that saw the
+   target (its normals' direction) would see it on the source as deformed; where the target is not one view,
+   when the map lands on a target vertex rather than the completion (else `MatchResult.visible` False, -1 in
    correspondence.txt).
 
 A proxy meshed instead (the target's triangles, the source's among the added vertices and bridges between them)
@@ -48,7 +51,7 @@ from ud2e.mesh.frame import up_axis_rotation
 from ud2e.mesh.geodesic import mesh_area
 from ud2e.mesh.io import Mesh
 from ud2e.mesh.principal_axes import rotation_angle
-from ud2e.mesh.scan_cuts import area_weighted_normals
+from ud2e.mesh.scan_cuts import area_weighted_normals, camera_direction, single_view
 
 if TYPE_CHECKING:
     from ud2e.match.matcher import Matcher, MatchResult
@@ -65,6 +68,7 @@ __all__ = ["FIT_STEPS", "HIDDEN_DISTANCE", "PARTIAL_BOUNDARY", "boundary_ratio",
 PARTIAL_BOUNDARY = 8.0
 FIT_STEPS = 60  # Adam steps of the one-sided fit of the first step
 FIT_TIE = 1.05  # fits whose ARAP residuals lie within this factor of the lowest are told apart by the estimator
+ONE_CAMERA = 0.3  # `camera_direction` strength of a target seen by one camera (views 0.6-0.7; holed scans 0.03)
 HIDDEN_DISTANCE = 0.02  # metres: a deformed source vertex further than this from the target's surface is lacking
 # the checks of a whole body that a part of one fails by nature (an arm seen apart from the torso)
 _IN_PIECES = re.compile(r"connected components|a separate part of")
@@ -127,10 +131,11 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
     proxy_pair = replace(pair, tgt_mesh=proxy, keys=(pair.keys[0], content_key(proxy)), warnings=[],
                          estimates=_kept_frames(pair, first, proxy))
     second = matcher._match_inputs(proxy_pair, whole, timings)
-    visible = second.correspondence < len(target)
+    visible = _visible(second, pair)
     correspondence = second.correspondence.copy()
-    if (~visible).any():  # a target vertex all the same (the nearest to the deformed vertex): the API stays complete
-        correspondence[~visible] = cKDTree(target).query(second.deformed[~visible])[1]
+    completed = correspondence >= len(target)  # mapped onto the completion: the nearest target vertex to the
+    if completed.any():  # deformed vertex all the same, so that the API stays complete
+        correspondence[completed] = cKDTree(target).query(second.deformed[completed])[1]
     note = (f"the target is partial (its boundary is {ratio:.3g} times the square root of its area): only the "
             f"part it holds is matched, {int((~visible).sum())} of {len(visible)} source vertices have no "
             "counterpart (-1 in correspondence.txt); expect errors several times those onto a whole body "
@@ -147,6 +152,23 @@ def match_partial(matcher: Matcher, pair: PairInputs, options: MatchOptions, tim
     }
     t2s = second.target_to_source[:len(target)]
     return MatchResult(pair.src_mesh, pair.tgt_mesh, second.deformed, correspondence, report, t2s, visible)
+
+
+def _visible(second: MatchResult, pair: PairInputs) -> np.ndarray:
+    """(V,) bool: the source vertices with a counterpart in the target. For a target seen by one camera (its
+    normals add up along one direction: `camera_direction` at least ONE_CAMERA), those the camera would see of
+    the source as deformed onto the proxy (`single_view`): on 12 FAUST pairs, views from the front and 45
+    degrees, 72% of the vertices whose counterpart is hidden were marked and 23% of the others, against 55% and
+    32% by where the map lands; else (a holed scan forced onto this route) those whose map lands on a target
+    vertex rather than on the completion."""
+    faces = pair.tgt_mesh.faces
+    if len(faces):
+        direction, strength = camera_direction(pair.tgt_mesh.verts, faces)
+        if strength >= ONE_CAMERA:
+            visible = np.zeros(len(second.deformed), dtype=bool)
+            visible[single_view(second.deformed, pair.src_mesh.faces, direction).kept] = True
+            return visible
+    return second.correspondence < len(pair.tgt_mesh.verts)
 
 
 def _target_frames(pair: PairInputs, options: MatchOptions) -> list[tuple[PairInputs, float]]:

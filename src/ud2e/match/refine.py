@@ -8,7 +8,10 @@ Two loops, both Adam on the Chamfer distance between the deformed (decimated) so
   per node, initialized from a prediction), on Chamfer + w_arap * ARAP (eq. 2) so the graph stays smooth.
 
 With `partial=True` the Chamfer term is one-sided, from the target (a scan with holes) to the deformed source,
-so that parts missing from the scan do not pull the source in (`chamfer_distance(..., one_sided=True)`).
+so that parts missing from the scan do not pull the source in (`chamfer_distance(..., one_sided=True)`); given
+the source's faces and the target's normals, `refine_node_transforms` makes it oriented: each target point
+pulls the nearest deformed source point that faces its way (`ud2e.losses.oriented_chamfer`), not the back of a
+limb or of the torso that lies nearer while the fit is rough.
 Each loop returns the best iterate it saw (step 0 is the initial value), so the objective after is never
 higher than before. Tensors in, tensors out: no files here.
 
@@ -30,9 +33,16 @@ from ud2e.deform.embedded import NodeTransforms, apply_embedded_deformation
 from ud2e.deform.rotation import matrix_to_rotation_6d, rotation_6d_to_matrix
 from ud2e.losses.arap import arap_loss
 from ud2e.losses.chamfer import chamfer_distance
+from ud2e.losses.oriented_chamfer import oriented_chamfer_distance
 from ud2e.nn.model import GraphInputs, UD2ENet
 
-__all__ = ["LatentResult", "RefineResult", "alignment_chamfer", "optimize_target_latent", "refine_node_transforms"]
+# The least cosine between a target point's normal and a deformed source vertex's for the oriented one-sided term
+# (`refine_node_transforms`'s `oriented`). Measured on 12 FAUST pairs, views from the front and 45 degrees
+# (+ 2 mm noise), the partial route's final maps: plain one-sided 9.08 / 7.31 cm, 0.3: 8.22 / 6.38.
+ORIENTED_COSINE = 0.3
+
+__all__ = ["ORIENTED_COSINE", "LatentResult", "RefineResult", "alignment_chamfer", "optimize_target_latent", "refine_node_transforms",
+           "vertex_normals"]
 
 
 class LatentResult(NamedTuple):
@@ -87,6 +97,18 @@ def alignment_chamfer(
     if partial:
         return chamfer_distance(target, deformed, one_sided=True)
     return chamfer_distance(deformed, target)
+
+
+def vertex_normals(verts: Float[Tensor, "V 3"], faces: Int[Tensor, "F 3"]) -> Float[Tensor, "V 3"]:
+    """(V, 3) unit vertex normals: the sum of the triangles' area-weighted normals at each vertex (zero for a
+    vertex no triangle holds), without gradient (they only choose pairs)."""
+    with torch.no_grad():
+        corners = verts[faces]
+        normals = torch.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0], dim=1)
+        out = torch.zeros_like(verts)
+        for corner in range(3):
+            out.index_add_(0, faces[:, corner], normals)
+        return out / out.norm(dim=1, keepdim=True).clamp_min(1e-12)
 
 
 def _check_steps(steps: int, lr: float, name: str) -> None:
@@ -185,6 +207,7 @@ def refine_node_transforms(
     lr: float = 2e-3,
     arap_weight: float = 0.005,
     partial: bool = False,
+    oriented: tuple[Int[Tensor, "F 3"], Float[Tensor, "W 3"]] | None = None,
 ) -> RefineResult:
     """Optimize per-node 6-D rotations and translations by Adam on Chamfer + arap_weight * ARAP.
 
@@ -199,6 +222,9 @@ def refine_node_transforms(
         lr: Adam learning rate (translations in the units of `verts`; 6-D rotation codes).
         arap_weight: weight of the ARAP term (>= 0).
         partial: one-sided Chamfer from the target (scans with holes).
+        oriented: with `partial`, (faces (F, 3) of the source vertices, unit normals (W, 3) of the target
+            points): the one-sided term pairs each target point with the nearest deformed source vertex whose
+            normal (of the deformed triangles) has a cosine above ORIENTED_COSINE with its own.
 
     Returns:
         RefineResult with the best transforms seen and the Chamfer and ARAP terms before and after.
@@ -220,7 +246,11 @@ def refine_node_transforms(
     def evaluate() -> tuple[Tensor, Tensor, Tensor]:
         rot = rotation_6d_to_matrix(d6)
         deformed = apply_embedded_deformation(verts, nodes, rot, trans, anchors)
-        chamfer = alignment_chamfer(deformed, target, partial=partial)
+        if partial and oriented is not None:
+            chamfer = oriented_chamfer_distance(target, oriented[1], deformed, vertex_normals(deformed, oriented[0]),
+                                                min_cosine=ORIENTED_COSINE)
+        else:
+            chamfer = alignment_chamfer(deformed, target, partial=partial)
         arap = arap_loss(nodes, rot, trans, edge_index)
         return chamfer + arap_weight * arap, chamfer, arap
 

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 from jaxtyping import Float, Int
 
-__all__ = ["Cut", "area_weighted_normals", "cut_holes", "single_view", "view_direction"]
+__all__ = ["Cut", "area_weighted_normals", "camera_direction", "cut_holes", "single_view", "view_direction"]
 
 PIXELS_ACROSS = 400  # depth-buffer pixels along the mesh's bounding-box diagonal (about 5 mm on a body)
 SAMPLES_PER_PIXEL = 4  # points drawn by area per pixel of the mesh's area, to cover every seen pixel
@@ -118,6 +118,20 @@ def cut_holes(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"], *,
         taken = np.cumsum(areas[order]) <= share / patches * areas.sum()
         removed[order[:max(int(taken.sum()), 1)]] = True
     return _keep_faces(verts, faces, ~removed)
+
+
+def camera_direction(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"]) -> tuple[np.ndarray, float]:
+    """Where a single view was seen from: the unit sum of its triangles' area-weighted normals, and that sum's
+    length over the area (how one-sided the surface is: 0 for a closed surface, 0.6-0.7 for one view of a FAUST
+    body, 1 for a flat patch). A zero vector and 0 where the normals cancel out."""
+    triangles = np.asarray(verts, dtype=np.float64)[np.asarray(faces)]
+    normals = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    total = normals.sum(axis=0)
+    area = np.linalg.norm(normals, axis=1).sum()
+    length = float(np.linalg.norm(total))
+    if not (area > 0 and length > 1e-12 * area):
+        return np.zeros(3), 0.0
+    return total / length, length / area
 
 
 def area_weighted_normals(verts: Float[np.ndarray, "V 3"], faces: Int[np.ndarray, "F 3"]) -> np.ndarray:
