@@ -158,6 +158,9 @@ def main() -> None:
                         help="ud2e rows: match the target (or both shapes) in a seeded random 3D orientation per pair")
     parser.add_argument("--default-only", action="store_true", help="of the ud2e rows, only the default route")
     parser.add_argument("--geodesic-rows", type=int, default=500, help="vertices per pair for the geodesic error")
+    parser.add_argument("--without-dense", action="store_true",
+                        help="add the default route without its dense step (`--surface-rounds 0`), timed in the "
+                             "same run")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if not FAUST.exists():
@@ -165,7 +168,7 @@ def main() -> None:
     data = FaustRegistrations(FAUST)
     subjects = [data.subject(i) for i in range(len(data))]
     pairs = sample_pairs(len(data), args.pairs, args.seed, subjects=subjects, kind="inter")
-    matcher = variants = None
+    matcher = variants = matchers = None
     if not args.baselines_only:
         from ud2e.match import Matcher, MatchOptions, default_checkpoint
 
@@ -186,6 +189,10 @@ def main() -> None:
                 picture=False, spectral_k=0, adapt_steps=args.adapt)
         if args.default_only:
             variants = {"ud2e (default route)": variants["ud2e (default route)"]}
+        if args.without_dense:
+            variants["ud2e --surface-rounds 0"] = MatchOptions(picture=False, surface_rounds=0)
+        # one Matcher (one shape cache) per row, sharing the network, so that rows are timed alike
+        matchers = {name: Matcher(matcher.model, matcher.config, matcher.checkpoint) for name in variants}
     results: dict[str, list[tuple[float, float, float]]] = {}
     for i, j in pairs:
         a, b = data[i], data[j]
@@ -197,7 +204,7 @@ def main() -> None:
         inputs = rotated_inputs((data.path(i), data.path(j)), (a, b), args.rotate, [args.seed, i, j])
         for name, options in (variants or {}).items():
             t0 = time.perf_counter()
-            result = matcher.match(*inputs, options)
+            result = matchers[name].match(*inputs, options)
             predictions[name] = (result.correspondence, time.perf_counter() - t0)
         for name, (match, seconds) in predictions.items():
             euclid = 100 * np.linalg.norm(b.verts[match] - b.verts[truth], axis=1).mean()
@@ -211,11 +218,12 @@ def main() -> None:
           f"torch threads {args.threads}, OMP_NUM_THREADS {os.environ.get('OMP_NUM_THREADS', 'unset')}, "
           f"trimesh {trimesh.__version__}; every row timed in this run, load average {os.getloadavg()[0]:.2f} "
           "at its end\n")
-    print("| method | mean error (cm) | geodesic error / sqrt(area) x100 | seconds per pair |")
-    print("|---|---|---|---|")
+    print("| method | mean error (cm) | geodesic error / sqrt(area) x100 | median geodesic | seconds per pair |")
+    print("|---|---|---|---|---|")
     for name, rows in results.items():
         r = np.array(rows)
-        print(f"| {name} | {r[:, 0].mean():.2f} | {r[:, 1].mean():.2f} | {r[:, 2].mean():.2f} |")
+        print(f"| {name} | {r[:, 0].mean():.2f} | {r[:, 1].mean():.2f} | {np.median(r[:, 1]):.2f} | "
+              f"{r[:, 2].mean():.2f} |")
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@ all run and timed in the same process, one pair after another:
 - identity: the source centred on the target, nearest target vertex;
 - ud2e --network-only: `Matcher.match` with the network alone;
 - ud2e (default route): its map refined by ZoomOut anchored to the deformation (`ud2e.mesh.zoomout`), the
-  deformation refitted to it; `--spectral K` adds a row with K eigenfunctions; `--untrained` adds the default
+  deformation refitted to it, pulled onto the surface and the map read from it (the dense step);
+  `--without-dense` adds the same route with `--surface-rounds 0` (the map read from the functional map); `--spectral K` adds a row with K eigenfunctions; `--untrained` adds the default
   route seeded by an untrained network of the same config (its deformation is the identity), to measure what
   the trained network adds to the route;
 - WKS + ZoomOut (pyFM): the `pyfmaps` package's functional map from WKS descriptors (100 of them, every 5th
@@ -16,6 +17,7 @@ the 5000 ground-truth rows of the .vts files, divided by sqrt(area) of the targe
 call, from the two files to the map (ud2e: loading, decimation, network, refinement).
 
     python benchmarks/faust_r_matching.py [--pairs 40] [--seed 0] [--spectral K] [--threads 2] [--skip-pyfm]
+        [--default-only] [--without-dense]
 
 Needs ../shared/data/faust_r (research use only; read in place); the pyFM row needs `pip install pyfmaps`.
 Pairs: seeded ordered pairs of distinct shapes among 000-079 (`ud2e.data.pairs.sample_pairs`).
@@ -93,6 +95,9 @@ def main() -> None:
     parser.add_argument("--rotate", choices=("none", "target", "both"), default="none",
                         help="ud2e rows: match the target (or both shapes) in a seeded random 3D orientation per pair")
     parser.add_argument("--default-only", action="store_true", help="of the ud2e rows, only the default route")
+    parser.add_argument("--without-dense", action="store_true",
+                        help="add the default route without its dense step (`--surface-rounds 0`: the map read "
+                             "from the functional map, as before the step), timed in the same run")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     if not FAUST_R.exists():
@@ -111,7 +116,11 @@ def main() -> None:
         variants["ud2e --frame estimate"] = MatchOptions(picture=False, frame="estimate")
     if args.default_only:
         variants = {"ud2e (default route)": variants["ud2e (default route)"]}
-    matchers = dict.fromkeys(variants, matcher)
+    if args.without_dense:
+        variants["ud2e --surface-rounds 0"] = MatchOptions(picture=False, surface_rounds=0)
+    # one Matcher (one shape cache) per row, sharing the network: a row never reuses another row's shape work,
+    # so rows are timed alike whatever their order
+    matchers = {name: Matcher(matcher.model, matcher.config, matcher.checkpoint) for name in variants}
     if args.untrained:
         from ud2e.nn.model import UD2ENet
 

@@ -37,14 +37,18 @@ def test_match_options_hand_the_route_their_settings():
 
 def test_onto_itself_the_refitted_route_stays_the_identity(body):
     """Identity deformation onto an identical copy: the refined map is the identity, the refit asks for no
-    motion, the orientation is kept and nothing is warned about."""
+    motion (the dense step only settles the decimation's QEM-moved vertices on the full surface, far below an
+    edge), the orientation is kept and nothing is warned about."""
     num_nodes = len(body.prepared.nodes)
     route = refine_route(body, body, body.verts.copy(), identity_transforms(num_nodes), SMALL)
     np.testing.assert_array_equal(route.correspondence, np.arange(len(body.verts)))
-    np.testing.assert_allclose(route.deformed, body.verts, atol=1e-5)
+    edge = np.linalg.norm(body.verts[body.faces[:, 0]] - body.verts[body.faces[:, 1]], axis=1).mean()
+    np.testing.assert_allclose(route.deformed, body.verts, atol=0.02 * edge)
+    plain = refine_route(body, body, body.verts.copy(), identity_transforms(num_nodes), SMALL, surface_rounds=0)
+    np.testing.assert_allclose(plain.deformed, body.verts, atol=1e-5)
     assert route.target_to_source is None  # refitted: the other way comes from the deformation
     assert route.report["spectral"]["k"] == 16 and route.report["spectral"]["orientation_score"] == pytest.approx(1.0)
-    assert route.report["fit"]["map_gap_after"] < 1e-5
+    assert route.report["fit"]["map_gap_after"] < 0.02 * edge and plain.report["fit"]["map_gap_after"] < 1e-5
     assert route.warnings == [] and set(route.seconds) == {"spectral", "fit"}
 
 

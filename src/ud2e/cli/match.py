@@ -99,6 +99,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--spectral-anchor", type=float, default=None, metavar="W",
                    help="weight of the deformed source's positions in ZoomOut (default: 4 onto a mesh, 8 onto a "
                         "point cloud; 0: plain ZoomOut)")
+    p.add_argument("--surface-rounds", type=int, default=None, metavar="N",
+                   help="rounds of the dense step: the refitted deformation pulled onto the target's surface "
+                        "near the refined map, and the final map read from it (default: 1; 0: the map read "
+                        "from the functional map, anchored to the refit)")
     p.add_argument("--frame", choices=("given", "estimate", "estimate-turn"), default=None,
                    help="estimate: each input's up and facing are estimated by the bundled frame estimator "
                         "(an uncertain one is tried with its alternatives, judged by the route); estimate-turn: "
@@ -154,6 +158,7 @@ def _options(args: argparse.Namespace):
             up_axis=args.up_axis, target_up_axis=args.target_up_axis, units=args.units, spectral_k=spectral,
             spectral_samples=defaults.spectral_samples if args.spectral_samples is None else args.spectral_samples,
             spectral_anchor=defaults.spectral_anchor if args.spectral_anchor is None else args.spectral_anchor,
+            surface_rounds=defaults.surface_rounds if args.surface_rounds is None else args.surface_rounds,
             turns=args.turns, frame=_frame(args),
         )
     except ValueError as err:

@@ -2,9 +2,12 @@
 
 ZoomOut on Laplace-Beltrami bases of the decimated meshes, seeded by the deformation's map and anchored to the
 deformed source (`ud2e.mesh.zoomout`); the node transforms refitted to the refined map with ARAP
-(`ud2e.deform.fit`); the map read once more, anchored to the refitted deformation; the orientation score of the
-final map and a warning when it is doubtful (`ud2e.mesh.map_orientation`). Matching (`ud2e.match`) and
-evaluation (`ud2e.evaluate`, `--route both`) both run it.
+(`ud2e.deform.fit`); the map read once more, anchored to the refitted deformation; the dense step: the refit
+pulled onto the target's surface near that map (`ud2e.deform.surface_fit`) and the final map read from it, each
+source vertex to the nearest target vertex near its anchored one (the refit smooths the functional map's
+noise away, so a map read from it beats one read from the functional map); the orientation score of the final
+map and a warning when it is doubtful (`ud2e.mesh.map_orientation`). Matching (`ud2e.match`) and evaluation
+(`ud2e.evaluate`, `--route both`) both run it.
 
 Shapes: source (V, 3), target (W, 3), decimated source (V_d, 3); maps are int64 vertex indices.
 """
@@ -21,16 +24,34 @@ from scipy.spatial import cKDTree
 from ud2e.core.inference import PreparedShape, deform_full_resolution, full_resolution_source_anchors
 from ud2e.deform.embedded import NodeTransforms
 from ud2e.deform.fit import fit_to_goals
+from ud2e.deform.surface_fit import fit_to_surface
+from ud2e.mesh.surface_points import nearest_vertices_near
 from ud2e.core.spectrum import ShapeSpectrum, shape_spectrum
 from ud2e.mesh.map_orientation import orientation_score, target_normals
 from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
                                refine_map_through_decimation)
 
-__all__ = ["complete_route", "DEFAULT_SPECTRAL_K", "DEFAULT_SPECTRAL_SAMPLES", "ORIENTATION_DOUBT", "POINT_CLOUD_ANCHOR_WEIGHT",
+__all__ = ["complete_route", "DEFAULT_SPECTRAL_K", "DEFAULT_SPECTRAL_SAMPLES", "ORIENTATION_DOUBT", "POINT_CLOUD_ANCHOR_WEIGHT", "SURFACE_ROUNDS", "surface_rings",
            "RouteOutcome", "SpectralSettings", "refine_route", "refine_spectrally", "representative_rows"]
 
 DEFAULT_SPECTRAL_K = 70  # the default route's eigenfunctions: about 5 s a 7k-vertex pair on 2 threads (README)
 DEFAULT_SPECTRAL_SAMPLES = 1000
+
+# Rounds of the dense step (`ud2e.deform.surface_fit`) after the refit. The final map is read from the refitted
+# deformation (its nearest target vertex near the anchored map's vertex), not from the functional map. On 10 FAUST_r
+# pairs (seed 0 of benchmarks/faust_r_matching.py's pairs, docs/BENCHMARKS.md "The dense step"), geodesic x100
+# mean / median: the anchored read 2.56 / 2.34, the read from the refit 2.16 / 2.02, after 1 round of ICP 2.11 /
+# 1.98, after 3 rounds 2.08 / 1.95. On four small synthetic bodies onto another pose (tests/match/
+# test_dense_step.py) ICP drifts along the surface instead: mean error 0.84 cm anchored, 0.58 from the refit, 0.58
+# after 1 round, 0.61 after 3, 0.66 after 6. One round takes the FAUST_r gain at no synthetic cost.
+SURFACE_ROUNDS = 1
+# How far from the anchored map's vertex the dense step and the final read may move a source vertex: this share
+# of sqrt(area) of the target (6 cm on a body), in edges (3 on a FAUST_r body of 5000
+# vertices), at most SURFACE_MAX_RINGS (the ring search grows with their square). A target whose edges are
+# longer than that reach takes no dense step: one ring would move the map too far (on 162-vertex wobbly
+# spheres, tests/evaluate/test_evaluation.py, one ring raised the geodesic error from 11.15 to 13.13).
+SURFACE_REACH = 0.045
+SURFACE_MAX_RINGS = 8
 
 
 # A point cloud's basis is the point-cloud Laplacian's (on both shapes), less faithful than a mesh's, and the
@@ -81,8 +102,8 @@ class RouteOutcome(NamedTuple):
         warnings: one line each.
         seconds: {"spectral": ..., "fit": ...}.
         transforms: the node transforms refitted to the map (None when not refitted).
-        pending: with `provisional=True`, what `complete_route` reads the final map from (bases, functional map
-            and anchor rows); None for a complete route.
+        pending: with `provisional=True`, what `complete_route` reads the final map from (`_Pending`); None
+            for a complete route.
     """
 
     deformed: np.ndarray
@@ -97,11 +118,13 @@ class RouteOutcome(NamedTuple):
 
 def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, transforms: NodeTransforms | None,
                  settings: SpectralSettings, *, tgt_scale: float = 1.0,
-                 spectra: tuple[ShapeSpectrum, ShapeSpectrum] | None = None, provisional: bool = False
-                 ) -> RouteOutcome:
+                 spectra: tuple[ShapeSpectrum, ShapeSpectrum] | None = None, provisional: bool = False,
+                 surface_rounds: int = SURFACE_ROUNDS) -> RouteOutcome:
     """The default route after the deformation: ZoomOut anchored to the deformed source (`refine_spectrally`);
-    with the deformation's node `transforms`, those refitted to the refined map and the map read once more,
-    anchored to the refitted deformation. A shape without a usable eigenbasis keeps the network's map, warned.
+    with the deformation's node `transforms`, those refitted to the refined map, the map read once more,
+    anchored to the refitted deformation, and then the dense step (`_dense_read`): the refit pulled onto the
+    target's surface near that map and the final map read from it. A shape without a usable eigenbasis keeps
+    the network's map, warned.
 
     Args:
         src, tgt: the prepared source and target (network frame).
@@ -111,9 +134,13 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         settings: the spectral refinement's k (> 0), samples and anchor weight.
         tgt_scale: the target's unit scale (report distances in the target's own units).
         spectra: both shapes' eigenfunctions and samples (`pair_spectra`), computed here when not given.
-        provisional: read the final map at the decimated source's representative vertices only, every other
-            vertex taking its decimated vertex's (what judging candidates needs, at a fraction of the cost);
-            `complete_route` reads it at full resolution afterwards.
+        provisional: read the map at the decimated source's representative vertices only, from the functional
+            map anchored to the refit (as the refit's own goals were), every other vertex taking its decimated
+            vertex's: what judging candidates needs, at a fraction of the cost. `complete_route` runs the dense
+            step and reads the final map afterwards.
+        surface_rounds: rounds of the dense step (0: none, the anchored read is the final map, as onto a point
+            cloud; a partial target takes none, since the source's hidden side would be pulled onto the scan's
+            rim).
     """
     network_map = cKDTree(tgt.verts).query(deformed)[1].astype(np.int64)
     clock = time.perf_counter()
@@ -137,20 +164,19 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         t2s = None  # target -> source then comes from the refitted deformation, like the network's
         at_rows = refined.source_to_target if refined.bases is not None else refined.source_to_target[rows]
         refitted, transforms, report["fit"] = _fit_to_map(src, tgt, transforms, at_rows, rows, tgt_scale)
-        pending = None
-        if refined.bases is not None:  # read at full resolution, anchored to the refitted deformation
-            anchor, weight = None, settings.anchor_weight(len(tgt.faces) == 0)
-            if weight > 0:
-                anchor = anchor_features(refitted, src.faces, tgt.verts, weight)
-            if provisional:
-                pending = (refined.bases, refined.fmap, anchor)
+        anchor, weight = None, settings.anchor_weight(len(tgt.faces) == 0)
+        if weight > 0 and refined.bases is not None:  # the map read anchored to the refitted deformation
+            anchor = anchor_features(refitted, src.faces, tgt.verts, weight)
+        pending = _Pending(refined.bases, refined.fmap, anchor,
+                           None if refined.bases is not None else refined.source_to_target, refitted, surface_rounds)
+        if provisional:  # judged at the representatives
+            if refined.bases is not None:
                 at_rows = read_map(*refined.bases, refined.fmap, anchor, both_ways=False, source_rows=rows)[0]
-                correspondence = at_rows[np.asarray(src.decimation.vertex_map)]
-            else:
-                correspondence = read_map(*refined.bases, refined.fmap, anchor, both_ways=False)[0]
-        # else: refined between decimations (large inputs): the map stays (refined once more, anchored to the
-        # refitted deformation, it moved by +0.01 cm on average, at most 0.07, on the first 6 dense targets of
-        # benchmarks/scan_robustness.py, for 2.5 s more)
+            correspondence = at_rows[np.asarray(src.decimation.vertex_map)]
+        else:
+            refitted, transforms, correspondence = _dense_read(src, tgt, transforms, pending, report["fit"],
+                                                               tgt_scale)
+            pending = None
         report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
         deformed = refitted
     # a provisional map is scored at the representatives themselves: the same score as the complete map's
@@ -169,15 +195,74 @@ def complete_route(src: PreparedShape, tgt: PreparedShape, route: RouteOutcome, 
     if route.pending is None:
         return route
     clock = time.perf_counter()
-    bases, fmap, anchor = route.pending
-    correspondence = read_map(bases[0], bases[1], fmap, anchor, both_ways=False)[0]
     report = {**route.report, "spectral": dict(route.report["spectral"]), "fit": dict(route.report["fit"])}
-    report["fit"].update(_map_gaps(network_deformed, route.deformed, tgt.verts[correspondence], tgt_scale))
+    refitted, transforms, correspondence = _dense_read(src, tgt, route.transforms, route.pending, report["fit"],
+                                                       tgt_scale)
+    report["fit"].update(_map_gaps(network_deformed, refitted, tgt.verts[correspondence], tgt_scale))
     network_map = cKDTree(tgt.verts).query(network_deformed)[1].astype(np.int64)
     _score_orientation(report["spectral"], _SenseScore(src, tgt, spectra[0]), correspondence, network_map)
     seconds = {**route.seconds, "fit": route.seconds["fit"] + time.perf_counter() - clock}
-    return route._replace(correspondence=correspondence, report=report, seconds=seconds,
-                          warnings=_orientation_warnings(report["spectral"]), pending=None)
+    return route._replace(deformed=refitted, transforms=transforms, correspondence=correspondence, report=report,
+                          seconds=seconds, warnings=_orientation_warnings(report["spectral"]), pending=None)
+
+
+class _Pending(NamedTuple):
+    """What the final read of a refitted route needs: the bases, functional map and anchor rows of the
+    anchored read (or, refined between decimations, its full-resolution map `guess`), the refitted source
+    (full resolution, network frame) and the dense step's rounds."""
+
+    bases: tuple | None
+    fmap: np.ndarray
+    anchor: tuple | None
+    guess: np.ndarray | None
+    refitted: np.ndarray
+    rounds: int
+
+
+def _dense_read(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransforms, pending: _Pending, info: dict,
+                tgt_scale: float) -> tuple[np.ndarray, NodeTransforms, np.ndarray]:
+    """The final read: (the source deformed, full resolution, network frame; its transforms; its map).
+
+    The map anchored to the refitted deformation (the guess) is read first. Onto a mesh, the dense step then
+    pulls the refit onto the target's surface near the guess (`pending.rounds` of `ud2e.deform.surface_fit`)
+    and every source vertex takes the target vertex nearest its deformed position among those within
+    `surface_rings` edges of its guessed vertex. With no rounds, onto a point cloud, or onto a mesh too coarse
+    for the rings, the guess is the map.
+    `info` (the report's "fit" section) gets the surface gaps (mean distance to the tangent plane of the
+    nearest target vertex near the guess): the decimated source's before the step, the full-resolution
+    source's after it."""
+    guess = pending.guess
+    if guess is None:
+        guess = read_map(*pending.bases, pending.fmap, pending.anchor, both_ways=False)[0]
+    if pending.rounds == 0 or len(tgt.faces) == 0:
+        return pending.refitted, transforms, guess
+    rings = surface_rings(tgt.verts, tgt.faces)
+    if rings == 0:
+        return pending.refitted, transforms, guess
+    p, rows = src.prepared, representative_rows(src)
+    normals = target_normals(tgt.verts, tgt.faces)
+    fitted = fit_to_surface(p.verts.numpy(), p.nodes.numpy(), p.anchors, p.graph_edge_index.numpy(), transforms,
+                            tgt.verts - tgt.center, tgt.faces, normals, guess[rows], rings=rings,
+                            rounds=pending.rounds, offsets=src.decimation.verts - src.verts[rows])
+    with torch.no_grad():
+        refitted = deform_full_resolution(src, tgt.center, fitted.transforms, full_resolution_source_anchors(src))
+    refitted = refitted.numpy().astype(np.float64)
+    correspondence = nearest_vertices_near(refitted, guess, tgt.verts, tgt.faces, rings=rings)
+    heights = np.einsum("ij,ij->i", refitted - tgt.verts[correspondence], normals[correspondence])
+    info.update({"surface_rounds": pending.rounds, "surface_rings": rings,
+                 "surface_gap_before": fitted.residual_before / tgt_scale,
+                 "surface_gap_after": float(np.abs(heights).mean()) / tgt_scale})
+    return refitted, fitted.transforms, correspondence
+
+
+def surface_rings(verts: np.ndarray, faces: np.ndarray) -> int:
+    """The rings of triangles that SURFACE_REACH x sqrt(area) spans on a mesh (by its mean edge length), at most
+    SURFACE_MAX_RINGS; 0 where its edges are longer than that reach."""
+    corners = np.asarray(verts, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+    edge = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).mean()
+    span = SURFACE_REACH * np.sqrt(area) / max(edge, 1e-12)
+    return 0 if span < 1.0 else int(min(np.round(span), SURFACE_MAX_RINGS))
 
 
 SPECTRAL_STEP = 2  # eigenfunctions added per ZoomOut iteration (step 1 measured no better with the anchor)

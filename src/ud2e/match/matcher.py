@@ -412,7 +412,8 @@ class Matcher:
         deformed, stages, transforms = self._deform(src, tgt, options, timings)
         if options.spectral_k == 0:
             return deformed, stages, None
-        route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=tgt_scale)
+        route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=tgt_scale,
+                             surface_rounds=_surface_rounds(options))
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
         return deformed, stages, route
@@ -702,7 +703,8 @@ class Matcher:
             return kept
         clock = time.perf_counter()
         route = refine_route(kept.src, kept.tgt, kept.route.deformed, kept.route.transforms, options.spectral,
-                             tgt_scale=pair.tgt_scale, spectra=spectra, provisional=True)
+                             tgt_scale=pair.tgt_scale, spectra=spectra, provisional=True,
+                             surface_rounds=_surface_rounds(options))
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
         kept.stages["source->target"]["identity"]["second_pass_seconds"] = time.perf_counter() - clock
@@ -746,7 +748,7 @@ class Matcher:
             stages = {"identity": {"chamfer_before": centred, "chamfer_after": centred}}
             timings["deformation"] += time.perf_counter() - clock
         route = refine_route(src, tgt, deformed, transforms, options.spectral, tgt_scale=pair.tgt_scale,
-                             spectra=spectra, provisional=True)
+                             spectra=spectra, provisional=True, surface_rounds=_surface_rounds(options))
         timings["spectral"] += route.seconds["spectral"]
         timings["fit"] += route.seconds["fit"]
         return Try(src_rot, tgt_rot, src_verts, src, tgt, deformed, {"source->target": stages},
@@ -771,6 +773,11 @@ TURN_SCORE_K = 30  # the cheap refinement that scores each turn of a search (mea
 TURN_SCORE_SAMPLES = 500
 TURN_RIVAL_DEGREES = 135.0  # --turns: the chosen turn is compared with the best one at least this far from it
 TURN_DOUBT = 0.05  # ... and doubted when it scores less than this above it
+
+
+def _surface_rounds(options: MatchOptions) -> int:
+    """The route's dense-step rounds: none onto a partial target (its hidden side has no surface to meet)."""
+    return 0 if options.one_sided else options.surface_rounds
 
 
 def _angle_between(a: float, b: float) -> float:

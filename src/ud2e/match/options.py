@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ud2e.core.route import DEFAULT_SPECTRAL_K, DEFAULT_SPECTRAL_SAMPLES, SpectralSettings
+from ud2e.core.route import DEFAULT_SPECTRAL_K, DEFAULT_SPECTRAL_SAMPLES, SURFACE_ROUNDS, SpectralSettings
 from ud2e.mesh.frame import validate_frame
 
 __all__ = ["MatchOptions"]
@@ -48,6 +48,10 @@ class MatchOptions:
         spectral_anchor: weight of the deformed source's positions in ZoomOut (0: plain ZoomOut, blind to left
             and right beyond its seed); None: `ud2e.mesh.zoomout.ANCHOR_WEIGHT` onto a mesh,
             `ud2e.core.route.POINT_CLOUD_ANCHOR_WEIGHT` onto a point cloud.
+        surface_rounds: rounds of the route's dense step (`ud2e.deform.surface_fit`): the refitted deformation
+            pulled onto the target mesh's surface near the refined map, the final map read from it; 0: the map
+            read from the functional map anchored to the refit (the route before the dense step). No rounds onto a
+            point cloud or a partial target.
         frame: "estimate" (the default): each input's canonical frame (up and facing) is estimated by the
             bundled frame estimator (`ud2e.core.frame_estimator`), constrained to its up axis where one is
             given; the estimate, its alternatives, its half-turn, its upside-down flip and the given frame are
@@ -78,6 +82,7 @@ class MatchOptions:
     spectral_k: int = DEFAULT_SPECTRAL_K
     spectral_samples: int = DEFAULT_SPECTRAL_SAMPLES
     spectral_anchor: float | None = None
+    surface_rounds: int = SURFACE_ROUNDS
     turns: int = 1
     frame: str = "estimate"
 
@@ -102,6 +107,9 @@ class MatchOptions:
         if self.spectral_k and self.spectral_samples < self.spectral_k:
             raise ValueError(f"--spectral-samples must be at least --spectral: {self.spectral_k} eigenfunctions need "
                              f"as many samples, got {self.spectral_samples} (MatchOptions.spectral_samples)")
+        if isinstance(self.surface_rounds, bool) or not isinstance(self.surface_rounds, (int, np.integer)) or \
+                self.surface_rounds < 0:
+            raise ValueError(f"--surface-rounds must be >= 0, got {self.surface_rounds!r} (MatchOptions.surface_rounds)")
         if isinstance(self.turns, bool) or not isinstance(self.turns, int) or self.turns < 1:
             raise ValueError(f"--turns must be at least 1, got {self.turns!r} (MatchOptions.turns)")
         if self.turns > 1 and (self.spectral_k == 0 or self.template is not None):

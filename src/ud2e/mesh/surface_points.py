@@ -22,7 +22,7 @@ from jaxtyping import Float, Int
 
 from ud2e.mesh.closest import closest_on_triangles, closest_points_on_mesh
 
-__all__ = ["SurfacePoints", "closest_points_near_vertices", "ring_faces"]
+__all__ = ["SurfacePoints", "closest_points_near_vertices", "nearest_vertices_near", "ring_faces", "ring_vertices"]
 
 PAIRS_PER_CHUNK = 1 << 20  # query-triangle pairs solved at once (about 100 MB of float64 arrays)
 
@@ -82,9 +82,7 @@ def closest_points_near_vertices(
     Raises:
         ValueError: malformed shapes, indices outside the mesh, no triangles, or rings < 1.
     """
-    points, verts = np.asarray(points, dtype=np.float64), np.asarray(verts, dtype=np.float64)
-    near, faces = np.asarray(near, dtype=np.int64), np.asarray(faces, dtype=np.int64)
-    _validate(points, near, verts, faces, rings)
+    points, verts, near, faces = _checked(points, near, verts, faces, rings)
     seeds, which = np.unique(near, return_inverse=True)
     candidates = ring_faces(faces, len(verts), seeds, rings)  # (S, F), row which[i] for query i
     counts = np.diff(candidates.indptr)[which]  # (P,) candidate triangles of each query
@@ -92,9 +90,7 @@ def closest_points_near_vertices(
     face = np.empty(len(points), dtype=np.int64)
     bary = np.empty((len(points), 3))
     for chunk in _chunks(counts):
-        owner = np.repeat(np.arange(len(chunk)), counts[chunk])  # (Q,) position in the chunk of each pair
-        first = np.repeat(candidates.indptr[which[chunk]] - np.cumsum(counts[chunk]) + counts[chunk], counts[chunk])
-        cand = candidates.indices[first + np.arange(len(owner))]  # (Q,) candidate triangle of each pair
+        owner, cand = _pairs(candidates, which, counts, chunk)
         query = points[chunk][owner]
         weights = closest_on_triangles(triangles[cand], query)  # (Q, 3)
         distance = ((np.einsum("qk,qkd->qd", weights, triangles[cand]) - query) ** 2).sum(axis=1)
@@ -105,6 +101,64 @@ def closest_points_near_vertices(
     if len(lonely):
         face[lonely], bary[lonely] = closest_points_on_mesh(points[lonely], verts, faces)
     return SurfacePoints(face, bary, np.einsum("pk,pkd->pd", bary, triangles[face]))
+
+
+def ring_vertices(faces: Int[np.ndarray, "F 3"], num_verts: int, seeds: Int[np.ndarray, "S"], rings: int
+                  ) -> sp.csr_matrix:
+    """The vertices within `rings` edges of each seed vertex (itself included), as an (S, V) sparse 0/1 matrix:
+    the corners of its `ring_faces` (a seed no triangle holds reaches only itself)."""
+    if rings < 1:
+        raise ValueError(f"rings must be >= 1, got {rings}")
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    adjacency = sp.csr_matrix((np.ones(2 * len(edges)), (np.concatenate([edges[:, 0], edges[:, 1]]),
+                                                         np.concatenate([edges[:, 1], edges[:, 0]]))),
+                              shape=(num_verts, num_verts))
+    adjacency = adjacency + sp.identity(num_verts, format="csr")
+    reached = sp.csr_matrix((np.ones(len(seeds)), (np.arange(len(seeds)), seeds)), shape=(len(seeds), num_verts))
+    for _ in range(rings):
+        reached = _binary(reached @ adjacency)
+    return reached
+
+
+def nearest_vertices_near(
+    points: Float[np.ndarray, "P 3"], near: Int[np.ndarray, "P"], verts: Float[np.ndarray, "V 3"],
+    faces: Int[np.ndarray, "F 3"], *, rings: int = 2,
+) -> Int[np.ndarray, "P"]:
+    """For every query, the nearest mesh vertex among those within `rings` edges of its vertex `near[i]`: the
+    vertex counterpart of `closest_points_near_vertices` (the same reach, and about the corner its closest
+    point lies nearest to), at a fraction of its cost.
+
+    Raises:
+        ValueError: malformed shapes, indices outside the mesh, no triangles, or rings < 1.
+    """
+    points, verts, near, faces = _checked(points, near, verts, faces, rings)
+    seeds, which = np.unique(near, return_inverse=True)
+    candidates = ring_vertices(faces, len(verts), seeds, rings)  # (S, V), row which[i] for query i
+    counts = np.diff(candidates.indptr)[which]  # every row holds at least its seed
+    out = np.empty(len(points), dtype=np.int64)
+    for chunk in _chunks(counts):
+        owner, cand = _pairs(candidates, which, counts, chunk)
+        distance = ((verts[cand] - points[chunk][owner]) ** 2).sum(axis=1)
+        order = np.lexsort((distance, owner))
+        out[chunk] = cand[order[np.searchsorted(owner[order], np.arange(len(chunk)))]]
+    return out
+
+
+def _checked(points, near, verts, faces, rings: int) -> tuple[np.ndarray, ...]:
+    """The inputs as float64 / int64 arrays, validated."""
+    points, verts = np.asarray(points, dtype=np.float64), np.asarray(verts, dtype=np.float64)
+    near, faces = np.asarray(near, dtype=np.int64), np.asarray(faces, dtype=np.int64)
+    _validate(points, near, verts, faces, rings)
+    return points, verts, near, faces
+
+
+def _pairs(candidates: sp.csr_matrix, which: np.ndarray, counts: np.ndarray, chunk: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The (query, candidate) pairs of a chunk of queries: (Q,) each pair's position in the chunk and (Q,) its
+    candidate, the column of the query's row `which[query]` of `candidates`."""
+    owner = np.repeat(np.arange(len(chunk)), counts[chunk])
+    first = np.repeat(candidates.indptr[which[chunk]] - np.cumsum(counts[chunk]) + counts[chunk], counts[chunk])
+    return owner, candidates.indices[first + np.arange(len(owner))]
 
 
 def _binary(matrix: sp.spmatrix) -> sp.csr_matrix:
