@@ -377,7 +377,8 @@ def test_workers_without_a_pairs_file_are_refused(data, tmp_path, capsys):
 def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp_path):
     """SIGINT to the command's process group (what Ctrl-C sends): the workers stop, pairs in flight read
     "interrupted" and the rest "pending" in the index, nothing half-written stays, and the same command again
-    finishes the batch."""
+    finishes the batch. The batch is long enough (64 pairs) that it cannot end between the first matched pair
+    and the signal: with 16 the shape cache once let all of them finish first."""
     import os
     import signal
     import subprocess
@@ -386,7 +387,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
 
     root, _, _ = data
     pairs = tmp_path / "pairs.txt"
-    pairs.write_text("".join(f"{root}/sphere.ply {root}/ellipsoid.off\n" for _ in range(16)))
+    pairs.write_text("".join(f"{root}/sphere.ply {root}/ellipsoid.off\n" for _ in range(64)))
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "ud2e", "match", "--pairs", str(pairs), "-o", str(out), "--checkpoint",
             str(root / "tiny.pt"), "--workers", "2", "--threads", "2", "--network-only", "--frame", "given"]
@@ -409,7 +410,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
         assert (out / f"{k:04d}").exists() == (status == "matched"), (k, status)
     again = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
-    assert f"16 of 16 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
+    assert f"64 of 64 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
 
 
 def test_fewer_samples_than_eigenfunctions_are_refused_before_any_work(data, tmp_path, capsys):
