@@ -1,7 +1,7 @@
 """A guard on the README's accuracy: a few FAUST and FAUST_r pairs through the default route (`Matcher.match` on
 the files, as `benchmarks/faust_matching.py` and `benchmarks/faust_r_matching.py` match them) land near the
 errors those benchmarks measured for them. A route that gets worse fails here (with the dense step switched off,
-`surface_rounds=0`, every pair below is 15-40% worse); one that gets better fails too, so that the numbers here and
+`surface_rounds=0`, every pair below is 25-55% worse); one that gets better fails too, so that the numbers here and
 in the README are measured again. Skips when ../shared/data is absent (research use only: read in place)."""
 
 from pathlib import Path
@@ -18,8 +18,8 @@ TOLERANCE = 0.1  # of the measured error, either way
 
 # (source, target): error measured by the benchmarks' commands (docs/BENCHMARKS.md "The dense step", 2026-12-25),
 # and the route before the dense step on the same pair
-FAUST_PAIRS = {(0, 25): (1.528, 2.169), (1, 32): (1.455, 2.188)}  # mean error, cm, over all 6890 vertices
-FAUST_R_PAIRS = {(0, 18): (1.974, 2.465), (1, 25): (1.941, 2.383)}  # geodesic x100 over the .vts rows
+FAUST_PAIRS = {(0, 25): (1.491, 2.169), (1, 32): (1.424, 2.188)}  # mean error, cm, over all 6890 vertices
+FAUST_R_PAIRS = {(0, 18): (1.887, 2.465), (1, 25): (1.889, 2.383)}  # geodesic x100 over the .vts rows
 
 
 @pytest.fixture(scope="module")

@@ -21,12 +21,12 @@ def _error_cm(result, target_verts) -> float:
 
 @pytest.mark.parametrize("seed", [0, 3])
 def test_the_dense_step_lands_closer_to_the_truth(matcher, seed):
-    """Measured with one round (the default) 0.72 -> 0.42 cm (seed 0) and 0.62 -> 0.34 cm (seed 3); seeds 1 and
-    2: 1.07 -> 0.80, 0.96 -> 0.76."""
+    """Measured with the defaults (one round, reach 0.07: 3 edges here) 0.72 -> 0.36 cm (seed 0) and 0.62 ->
+    0.28 cm (seed 3); seeds 1 and 2: 1.07 -> 0.74, 0.96 -> 0.71."""
     source, target = one_person_poses(2, seed=seed)
     src = (np.asarray(source.verts, dtype=np.float64), np.asarray(source.faces))
     tgt = (np.asarray(target.verts, dtype=np.float64), np.asarray(target.faces))
-    assert surface_rings(*tgt) == 2  # the 2757-vertex body: the step is on
+    assert surface_rings(*tgt) == 3  # the 2757-vertex body: the step is on
     plain = matcher.match(src, tgt, MatchOptions(picture=False, surface_rounds=0))
     dense = matcher.match(src, tgt, MatchOptions(picture=False))
     assert _error_cm(dense, tgt[0]) < 0.8 * _error_cm(plain, tgt[0])
@@ -41,7 +41,7 @@ def test_surface_rings_span_the_reach_or_nothing():
     from ud2e.core import route
     from tests.deform.test_surface_fit import sheet
 
-    for n, expected in ((15, 0), (81, 3), (301, route.SURFACE_MAX_RINGS)):
+    for n, expected in ((15, 0), (81, 5), (301, route.SURFACE_MAX_RINGS)):
         verts, faces = sheet(0.0, n)
         sides = [np.linalg.norm(verts[a] - verts[b]) for a, b, c in faces for a, b in ((a, b), (b, c), (c, a))]
         span = route.SURFACE_REACH * 1.0 / np.mean(sides)  # the grid's area is 1

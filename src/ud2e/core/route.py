@@ -43,14 +43,18 @@ DEFAULT_SPECTRAL_SAMPLES = 1000
 # mean / median: the anchored read 2.56 / 2.34, the read from the refit 2.16 / 2.02, after 1 round of ICP 2.11 /
 # 1.98, after 3 rounds 2.08 / 1.95. On four small synthetic bodies onto another pose (tests/match/
 # test_dense_step.py) ICP drifts along the surface instead: mean error 0.84 cm anchored, 0.58 from the refit, 0.58
-# after 1 round, 0.61 after 3, 0.66 after 6. One round takes the FAUST_r gain at no synthetic cost.
+# after 1 round, 0.61 after 3, 0.66 after 6. One round takes the FAUST_r gain at no synthetic cost (all at
+# SURFACE_REACH 0.045).
 SURFACE_ROUNDS = 1
 # How far from the anchored map's vertex the dense step and the final read may move a source vertex: this share
-# of sqrt(area) of the target (6 cm on a body), in edges (3 on a FAUST_r body of 5000
-# vertices), at most SURFACE_MAX_RINGS (the ring search grows with their square). A target whose edges are
-# longer than that reach takes no dense step: one ring would move the map too far (on 162-vertex wobbly
-# spheres, tests/evaluate/test_evaluation.py, one ring raised the geodesic error from 11.15 to 13.13).
-SURFACE_REACH = 0.045
+# of sqrt(area) of the target (9 cm on a body), in edges along the surface (5 on a FAUST_r body of 5000
+# vertices, 3 on the 2757-vertex small body), at most SURFACE_MAX_RINGS (the search grows with their square).
+# Measured (docs/BENCHMARKS.md "The dense step"): FAUST_r 40 pairs 2.02 / 1.96 at 0.045, 1.95 / 1.89 at 0.07
+# (every pair better; 10 pairs: 0.03 2.18, 0.045 2.10, 0.07 2.04, 0.1 2.03); small bodies 0.58, 0.52, 0.49 cm
+# at 0.045, 0.07, 0.1. A target whose edges are longer than the reach takes no dense step: one ring would move
+# the map too far (on 162-vertex wobbly spheres, tests/evaluate/test_evaluation.py, one ring raised the
+# geodesic error from 11.15 to 13.13).
+SURFACE_REACH = 0.07
 SURFACE_MAX_RINGS = 8
 
 

@@ -25,6 +25,7 @@ from ud2e.mesh.closest import closest_on_triangles, closest_points_on_mesh
 __all__ = ["SurfacePoints", "closest_points_near_vertices", "nearest_vertices_near", "ring_faces", "ring_vertices"]
 
 PAIRS_PER_CHUNK = 1 << 20  # query-triangle pairs solved at once (about 100 MB of float64 arrays)
+QUERIES_PER_CHUNK = 1 << 20  # query-vertex pairs of `nearest_vertices_near` at once (about 25 MB of float64)
 
 
 class SurfacePoints(NamedTuple):
@@ -134,13 +135,18 @@ def nearest_vertices_near(
     points, verts, near, faces = _checked(points, near, verts, faces, rings)
     seeds, which = np.unique(near, return_inverse=True)
     candidates = ring_vertices(faces, len(verts), seeds, rings)  # (S, V), row which[i] for query i
-    counts = np.diff(candidates.indptr)[which]  # every row holds at least its seed
+    # each seed's candidates as one padded row (-1 beyond its count), so that a chunk of queries is one array
+    lengths = np.diff(candidates.indptr)  # every row holds at least its seed
+    row = np.repeat(np.arange(len(seeds)), lengths)
+    padded = np.full((len(seeds), lengths.max()), -1, dtype=np.int64)
+    padded[row, np.arange(len(row)) - candidates.indptr[row]] = candidates.indices
     out = np.empty(len(points), dtype=np.int64)
-    for chunk in _chunks(counts):
-        owner, cand = _pairs(candidates, which, counts, chunk)
-        distance = ((verts[cand] - points[chunk][owner]) ** 2).sum(axis=1)
-        order = np.lexsort((distance, owner))
-        out[chunk] = cand[order[np.searchsorted(owner[order], np.arange(len(chunk)))]]
+    step = max(1, QUERIES_PER_CHUNK // padded.shape[1])
+    for start in range(0, len(points), step):
+        cand = padded[which[start:start + step]]  # (Q, C)
+        distance = ((verts[cand] - points[start:start + step, None]) ** 2).sum(axis=2)
+        distance[cand < 0] = np.inf
+        out[start:start + step] = cand[np.arange(len(cand)), distance.argmin(axis=1)]
     return out
 
 
