@@ -377,8 +377,9 @@ def test_workers_without_a_pairs_file_are_refused(data, tmp_path, capsys):
 def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp_path):
     """SIGINT to the command's process group (what Ctrl-C sends): the workers stop, pairs in flight read
     "interrupted" and the rest "pending" in the index, nothing half-written stays, and the same command again
-    finishes the batch. The batch is long enough (64 pairs) that it cannot end between the first matched pair
-    and the signal: with 16 the shape cache once let all of them finish first."""
+    finishes the batch. Every pair has shapes of its own, so that the shape cache cannot make the later pairs
+    instant: with 16 or 64 copies of one pair the whole batch once ended between the first matched pair and the
+    signal, on a loaded CI machine."""
     import os
     import signal
     import subprocess
@@ -386,8 +387,15 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
     import time
 
     root, _, _ = data
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    lines = []
+    for k in range(24):  # distinct contents: nothing cached carries from one pair to the next
+        save_mesh(tmp_path / f"s{k}.ply", verts * (1.0 + 0.01 * k), faces)
+        save_mesh(tmp_path / f"t{k}.off", verts * [1.0, 1.3 + 0.01 * k, 0.8] + [0.5, 0.0, 0.2], faces)
+        lines.append(f"{tmp_path}/s{k}.ply {tmp_path}/t{k}.off\n")
     pairs = tmp_path / "pairs.txt"
-    pairs.write_text("".join(f"{root}/sphere.ply {root}/ellipsoid.off\n" for _ in range(64)))
+    pairs.write_text("".join(lines))
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "ud2e", "match", "--pairs", str(pairs), "-o", str(out), "--checkpoint",
             str(root / "tiny.pt"), "--workers", "2", "--threads", "2", "--network-only", "--frame", "given"]
@@ -410,7 +418,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
         assert (out / f"{k:04d}").exists() == (status == "matched"), (k, status)
     again = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
-    assert f"64 of 64 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
+    assert f"24 of 24 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
 
 
 def test_fewer_samples_than_eigenfunctions_are_refused_before_any_work(data, tmp_path, capsys):
