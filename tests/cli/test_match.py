@@ -377,9 +377,10 @@ def test_workers_without_a_pairs_file_are_refused(data, tmp_path, capsys):
 def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp_path):
     """SIGINT to the command's process group (what Ctrl-C sends): the workers stop, pairs in flight read
     "interrupted" and the rest "pending" in the index, nothing half-written stays, and the same command again
-    finishes the batch. Every pair has shapes of its own, so that the shape cache cannot make the later pairs
-    instant: with 16 or 64 copies of one pair the whole batch once ended between the first matched pair and the
-    signal, on a loaded CI machine."""
+    finishes the batch. On a loaded CI machine the main process can fall behind its two workers and write
+    every pair's status at once, after the last: batches of 16, 64 and 24 pairs all ended before the signal
+    (three CI runs). So 80 pairs of distinct shapes (nothing cached carries over: some 10 s of work), the
+    index watched every 10 ms."""
     import os
     import signal
     import subprocess
@@ -390,7 +391,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
     sphere = trimesh.creation.icosphere(subdivisions=3)
     verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
     lines = []
-    for k in range(24):  # distinct contents: nothing cached carries from one pair to the next
+    for k in range(80):  # distinct contents: nothing cached carries from one pair to the next
         save_mesh(tmp_path / f"s{k}.ply", verts * (1.0 + 0.01 * k), faces)
         save_mesh(tmp_path / f"t{k}.off", verts * [1.0, 1.3 + 0.01 * k, 0.8] + [0.5, 0.0, 0.2], faces)
         lines.append(f"{tmp_path}/s{k}.ply {tmp_path}/t{k}.off\n")
@@ -406,7 +407,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
         index = out / "index.tsv"
         if index.is_file() and "\tmatched" in index.read_text():
             break
-        time.sleep(0.2)
+        time.sleep(0.01)
     os.killpg(process.pid, signal.SIGINT)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
@@ -418,7 +419,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
         assert (out / f"{k:04d}").exists() == (status == "matched"), (k, status)
     again = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
-    assert f"24 of 24 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
+    assert f"80 of 80 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
 
 
 def test_fewer_samples_than_eigenfunctions_are_refused_before_any_work(data, tmp_path, capsys):
