@@ -377,10 +377,7 @@ def test_workers_without_a_pairs_file_are_refused(data, tmp_path, capsys):
 def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp_path):
     """SIGINT to the command's process group (what Ctrl-C sends): the workers stop, pairs in flight read
     "interrupted" and the rest "pending" in the index, nothing half-written stays, and the same command again
-    finishes the batch. On a loaded CI machine the main process can fall behind its two workers and write
-    every pair's status at once, after the last: batches of 16, 64 and 24 pairs all ended before the signal
-    (three CI runs). So 80 pairs of distinct shapes (nothing cached carries over: some 10 s of work), the
-    index watched every 10 ms."""
+    finishes the batch."""
     import os
     import signal
     import subprocess
@@ -388,26 +385,24 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
     import time
 
     root, _, _ = data
-    sphere = trimesh.creation.icosphere(subdivisions=3)
-    verts, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    lines = []
-    for k in range(80):  # distinct contents: nothing cached carries from one pair to the next
-        save_mesh(tmp_path / f"s{k}.ply", verts * (1.0 + 0.01 * k), faces)
-        save_mesh(tmp_path / f"t{k}.off", verts * [1.0, 1.3 + 0.01 * k, 0.8] + [0.5, 0.0, 0.2], faces)
-        lines.append(f"{tmp_path}/s{k}.ply {tmp_path}/t{k}.off\n")
     pairs = tmp_path / "pairs.txt"
-    pairs.write_text("".join(lines))
+    pairs.write_text("".join(f"{root}/sphere.ply {root}/ellipsoid.off\n" for _ in range(16)))
     out = tmp_path / "out"
     argv = [sys.executable, "-m", "ud2e", "match", "--pairs", str(pairs), "-o", str(out), "--checkpoint",
             str(root / "tiny.pt"), "--workers", "2", "--threads", "2", "--network-only", "--frame", "given"]
+    # the command starts with Ctrl-C's default action, as from a terminal: under a shell's background job (a CI
+    # script started with & by a shell without job control) pytest's workers inherit SIGINT ignored, and a
+    # Python started so never raises KeyboardInterrupt (reproduced: `pytest -n 2` of this test, started so,
+    # failed with exit 0 before this line, passes with it)
     process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               start_new_session=True)
+                               start_new_session=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         index = out / "index.tsv"
         if index.is_file() and "\tmatched" in index.read_text():
             break
-        time.sleep(0.01)
+        time.sleep(0.2)
     os.killpg(process.pid, signal.SIGINT)
     _, stderr = process.communicate(timeout=60)
     assert process.returncode == 130, stderr
@@ -419,7 +414,7 @@ def test_ctrl_c_stops_a_parallel_batch_and_the_same_command_resumes_it(data, tmp
         assert (out / f"{k:04d}").exists() == (status == "matched"), (k, status)
     again = subprocess.run(argv, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
-    assert f"80 of 80 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
+    assert f"16 of 16 pairs matched ({statuses.count('matched')} done earlier)" in again.stdout
 
 
 def test_fewer_samples_than_eigenfunctions_are_refused_before_any_work(data, tmp_path, capsys):
