@@ -171,16 +171,19 @@ def refine_route(src: PreparedShape, tgt: PreparedShape, deformed: np.ndarray, t
         anchor, weight = None, settings.anchor_weight(len(tgt.faces) == 0)
         if weight > 0 and refined.bases is not None:  # the map read anchored to the refitted deformation
             anchor = anchor_features(refitted, src.faces, tgt.verts, weight)
-        pending = _Pending(refined.bases, refined.fmap, anchor,
-                           None if refined.bases is not None else refined.source_to_target, refitted, surface_rounds)
-        if provisional:  # judged at the representatives
-            if refined.bases is not None:
+        pending = None
+        if refined.bases is not None:
+            pending = _Pending(refined.bases, refined.fmap, anchor, refitted, surface_rounds)
+            if provisional:  # judged at the representatives
                 at_rows = read_map(*refined.bases, refined.fmap, anchor, both_ways=False, source_rows=rows)[0]
-            correspondence = at_rows[np.asarray(src.decimation.vertex_map)]
-        else:
-            refitted, transforms, correspondence = _dense_read(src, tgt, transforms, pending, report["fit"],
-                                                               tgt_scale)
-            pending = None
+                correspondence = at_rows[np.asarray(src.decimation.vertex_map)]
+            else:
+                refitted, transforms, correspondence = _dense_read(src, tgt, transforms, pending, report["fit"],
+                                                                   tgt_scale)
+                pending = None
+        # else: refined between decimations (inputs above SPECTRAL_FULL_RESOLUTION vertices): the map stays, no
+        # dense step (refined once more, anchored to the refitted deformation, it moved by +0.01 cm on average, at
+        # most 0.07, on the first 6 dense targets of benchmarks/scan_robustness.py, for 2.5 s more)
         report["fit"].update(_map_gaps(deformed, refitted, tgt.verts[correspondence], tgt_scale))
         deformed = refitted
     # a provisional map is scored at the representatives themselves: the same score as the complete map's
@@ -212,13 +215,11 @@ def complete_route(src: PreparedShape, tgt: PreparedShape, route: RouteOutcome, 
 
 class _Pending(NamedTuple):
     """What the final read of a refitted route needs: the bases, functional map and anchor rows of the
-    anchored read (or, refined between decimations, its full-resolution map `guess`), the refitted source
-    (full resolution, network frame) and the dense step's rounds."""
+    anchored read, the refitted source (full resolution, network frame) and the dense step's rounds."""
 
-    bases: tuple | None
+    bases: tuple
     fmap: np.ndarray
     anchor: tuple | None
-    guess: np.ndarray | None
     refitted: np.ndarray
     rounds: int
 
@@ -235,9 +236,7 @@ def _dense_read(src: PreparedShape, tgt: PreparedShape, transforms: NodeTransfor
     `info` (the report's "fit" section) gets the surface gaps (mean distance to the tangent plane of the
     nearest target vertex near the guess): the decimated source's before the step, the full-resolution
     source's after it."""
-    guess = pending.guess
-    if guess is None:
-        guess = read_map(*pending.bases, pending.fmap, pending.anchor, both_ways=False)[0]
+    guess = read_map(*pending.bases, pending.fmap, pending.anchor, both_ways=False)[0]
     if pending.rounds == 0 or len(tgt.faces) == 0:
         return pending.refitted, transforms, guess
     rings = surface_rings(tgt.verts, tgt.faces)

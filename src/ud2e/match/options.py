@@ -51,7 +51,8 @@ class MatchOptions:
         surface_rounds: rounds of the route's dense step (`ud2e.deform.surface_fit`): the refitted deformation
             pulled onto the target mesh's surface near the refined map, the final map read from it; 0: the map
             read from the functional map anchored to the refit (the route before the dense step). No rounds onto a
-            point cloud or a partial target.
+            point cloud or a partial target, nor for inputs refined between their decimations (above 20,000
+            vertices).
         frame: "estimate" (the default): each input's canonical frame (up and facing) is estimated by the
             bundled frame estimator (`ud2e.core.frame_estimator`), constrained to its up axis where one is
             given; the estimate, its alternatives, its half-turn, its upside-down flip and the given frame are
