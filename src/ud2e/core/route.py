@@ -27,6 +27,7 @@ from ud2e.deform.fit import fit_to_goals
 from ud2e.deform.surface_fit import fit_to_surface
 from ud2e.mesh.surface_points import nearest_vertices_near
 from ud2e.core.spectrum import ShapeSpectrum, shape_spectrum
+from ud2e.mesh.geodesic import mesh_area
 from ud2e.mesh.map_orientation import orientation_score, target_normals
 from ud2e.mesh.zoomout import (ANCHOR_WEIGHT, SpectralMap, anchor_features, read_map, refine_map_spectrally,
                                refine_map_through_decimation)
@@ -262,7 +263,7 @@ def surface_rings(verts: np.ndarray, faces: np.ndarray) -> int:
     """The rings of triangles that SURFACE_REACH x sqrt(area) spans on a mesh (by its mean edge length), at most
     SURFACE_MAX_RINGS; 0 where its edges are longer than that reach."""
     corners = np.asarray(verts, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]
-    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+    area = mesh_area(verts, faces)
     edge = np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).mean()
     span = SURFACE_REACH * np.sqrt(area) / max(edge, 1e-12)
     return 0 if span < 1.0 else int(min(np.round(span), SURFACE_MAX_RINGS))
